@@ -1,0 +1,124 @@
+"""Command line: ``pdircol plan TASK.toml --out DIR``.
+
+Exit codes: 0 success, 1 the solver did not converge (report and best iterate still written),
+2 bad input (one line on stderr naming the field), 3 an unexpected internal error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .errors import PdircolError
+
+EPILOG = """exit codes: 0 solved, 1 solver did not converge (report.json and the best iterate are still
+written), 2 bad input (malformed task file, unknown robot or foot frame, inconsistent phases), 3 internal error.
+"""
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="pdircol",
+        description="Hybrid direct collocation in the constraint-consistent subspace for legged robots "
+        "(Pardo et al., RSS 2017): plan whole-body motions from a contact sequence and a final body pose.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    pl = sub.add_parser(
+        "plan",
+        help="solve a task file and write DIR/report.json, DIR/trajectory.npz and DIR/trajectory.csv",
+        description="Solve the multi-phase collocation NLP of TASK.toml with IPOPT and write the plan: "
+        "report.json (status, timings, physical checks), trajectory.npz (knots and 250 Hz samples, "
+        "Pinocchio conventions) and trajectory.csv (the 250 Hz samples).",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    pl.add_argument("task", help="task file (TOML), e.g. tasks/trot.toml")
+    pl.add_argument("--out", "-o", help="output directory (default: runs/<task name>)")
+    pl.add_argument("--warm-start", metavar="NPZ", help="initial guess from a previous trajectory.npz")
+    pl.add_argument("--quiet", "-q", action="store_true", help="no per-iteration solver output")
+    pl.add_argument("--tol", type=float, help="IPOPT tolerance (overrides solver.tol)")
+    pl.add_argument("--max-iter", type=int, help="IPOPT iteration limit (overrides solver.max_iter)")
+    pl.add_argument("--ipopt", action="append", default=[], metavar="KEY=VALUE", help="any IPOPT option, repeatable")
+    return p
+
+
+def _ipopt_value(text: str):
+    for cast in (int, float):
+        try:
+            return cast(text)
+        except ValueError:
+            pass
+    return text
+
+
+def _cmd_plan(args) -> int:
+    from .plan import plan
+    from .task import load_task
+
+    task = load_task(args.task)
+    out = Path(args.out) if args.out else Path("runs") / task.name
+    if args.warm_start and not Path(args.warm_start).is_file():
+        raise _input_error("--warm-start", f"no file at '{args.warm_start}'")
+    opts = {}
+    if args.tol is not None:
+        opts["tol"] = args.tol
+    if args.max_iter is not None:
+        opts["max_iter"] = args.max_iter
+    for kv in args.ipopt:
+        if "=" not in kv:
+            raise _input_error("--ipopt", f"'{kv}' must be KEY=VALUE, e.g. --ipopt mu_strategy=monotone")
+        k, v = kv.split("=", 1)
+        opts[k.strip()] = _ipopt_value(v.strip())
+    if not args.quiet:
+        print(f"pdircol: planning '{task.name}' ({task.n_phases} phases, {task.n_nodes} nodes) -> {out}",
+              file=sys.stderr)  # fmt: skip
+    result = plan(task, out=out, warm=args.warm_start, options=opts, progress=not args.quiet)
+    rep = result.report
+    c = rep["checks"]
+    print(
+        f"{rep['status']}: {rep['iterations']} iterations, solve {rep['solve_time_s']:.2f} s "
+        f"(build {rep['build_time_s']:.2f} s); motion {rep['motion_time_s']:.2f} s, final base "
+        f"x={rep['final_base']['xyz'][0]:.3f} y={rep['final_base']['xyz'][1]:.3f} "
+        f"yaw={rep['final_base']['rpy_deg'][2]:.1f} deg; eta {c['eta_max_dense']:.1e}, "
+        f"stance foot speed {c['stance_foot_speed_max'] * 1e3:.2f} mm/s -> {out}"
+    )
+    return 0 if rep["converged"] else 1
+
+
+def _input_error(field, msg):
+    from .errors import TaskError
+
+    return TaskError(field, msg)
+
+
+def main(argv=None) -> int:
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    try:
+        if args.command == "plan":
+            return _cmd_plan(args)
+    except PdircolError as exc:
+        print(f"pdircol: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("pdircol: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # a bug: say so in one line, keep the traceback out of the user's way
+        print(f"pdircol: internal error: {type(exc).__name__}: {exc} (set PDIRCOL_DEBUG=1 for a traceback)",
+              file=sys.stderr)  # fmt: skip
+        import os
+
+        if os.environ.get("PDIRCOL_DEBUG"):
+            raise
+        return 3
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

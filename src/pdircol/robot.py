@@ -1,0 +1,259 @@
+"""Robot model: a floating-base Pinocchio model, its contact points and its limits.
+
+A robot is loaded by example-robot-data name (``hyq``) or from a URDF path with a free-flyer root joint.
+Contact points are named frames (HyQ: ``lf_foot rf_foot lh_foot rh_foot``, the foot-sphere centres).
+The world is placed so that the ground is ``z = 0`` for the contact frames at the standing configuration.
+
+Conventions (Pinocchio): ``q = [x y z qx qy qz qw joints]``, ``v = [v w joints]`` with the base twist in
+the base frame, joints in the model's order.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from .errors import TaskError
+
+
+@dataclass
+class ContactSet:
+    """Pinocchio constraint objects for one subset of the feet (point contacts, world-aligned forces)."""
+
+    mask: tuple[bool, ...]
+    frame_ids: list[int]
+    models: pin.StdVec_RigidConstraintModel
+    datas: pin.StdVec_RigidConstraintData
+    data: pin.Data  # a Data of its own: initConstraintDynamics sizes it for this subset
+
+    @property
+    def k(self) -> int:
+        """Number of scalar constraints (3 per stance foot)."""
+        return 3 * len(self.frame_ids)
+
+
+@dataclass
+class Robot:
+    """A floating-base robot with named contact frames.
+
+    Attributes are read-only by convention; build one with :func:`load_robot`.
+    """
+
+    name: str
+    model: pin.Model
+    feet: list[str]
+    foot_ids: list[int]
+    q_stand: np.ndarray
+    tau_limit: np.ndarray
+    q_lower: np.ndarray
+    q_upper: np.ndarray
+    v_limit: np.ndarray
+    urdf_path: str | None = None
+    collision_model: pin.GeometryModel | None = None
+    visual_model: pin.GeometryModel | None = None
+    prox: pin.ProximalSettings = field(default_factory=lambda: pin.ProximalSettings(1e-12, 1e-12, 0, 1))
+    _contact_sets: dict = field(default_factory=dict, repr=False)
+
+    def __post_init__(self):
+        self.data = self.model.createData()
+
+    # sizes -----------------------------------------------------------------------------------------
+    @property
+    def nq(self) -> int:
+        return self.model.nq
+
+    @property
+    def nv(self) -> int:
+        return self.model.nv
+
+    @property
+    def nu(self) -> int:
+        return self.model.nv - 6
+
+    @property
+    def nfeet(self) -> int:
+        return len(self.feet)
+
+    @property
+    def joint_names(self) -> list[str]:
+        return [self.model.names[i] for i in range(2, self.model.njoints)]
+
+    @property
+    def mass(self) -> float:
+        return float(pin.computeTotalMass(self.model))
+
+    # contacts --------------------------------------------------------------------------------------
+    def contact_set(self, mask) -> ContactSet:
+        """Constraint models of the stance feet in ``mask`` (one bool per foot), cached."""
+        mask = tuple(bool(b) for b in mask)
+        if len(mask) != self.nfeet:
+            raise ValueError(f"contact mask {mask} has {len(mask)} entries, the robot has {self.nfeet} feet")
+        cs = self._contact_sets.get(mask)
+        if cs is None:
+            models = pin.StdVec_RigidConstraintModel()
+            ids = [fid for fid, on in zip(self.foot_ids, mask, strict=True) if on]
+            for fid in ids:
+                fr = self.model.frames[fid]
+                models.append(
+                    pin.RigidConstraintModel(
+                        pin.ContactType.CONTACT_3D,
+                        self.model,
+                        fr.parentJoint,
+                        fr.placement,
+                        pin.ReferenceFrame.LOCAL_WORLD_ALIGNED,
+                    )
+                )
+            datas = pin.StdVec_RigidConstraintData()
+            for cm in models:
+                datas.append(cm.createData())
+            data = self.model.createData()
+            pin.initConstraintDynamics(self.model, data, models, datas)
+            cs = ContactSet(mask, ids, models, datas, data)
+            self._contact_sets[mask] = cs
+        return cs
+
+    # kinematics helpers ------------------------------------------------------------------------------
+    def foot_positions(self, q: np.ndarray) -> np.ndarray:
+        """World positions of all contact frames, shape (nfeet, 3)."""
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return np.array([self.data.oMf[f].translation for f in self.foot_ids])
+
+    def foot_jacobians(self, q: np.ndarray) -> np.ndarray:
+        """Linear world-aligned Jacobians of all contact frames, shape (nfeet, 3, nv)."""
+        pin.computeJointJacobians(self.model, self.data, q)
+        pin.updateFramePlacements(self.model, self.data)
+        return np.array(
+            [pin.getFrameJacobian(self.model, self.data, f, pin.LOCAL_WORLD_ALIGNED)[:3] for f in self.foot_ids]
+        )
+
+    def foot_velocities(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """World-aligned linear velocities of all contact frames, shape (nfeet, 3)."""
+        pin.forwardKinematics(self.model, self.data, q, v)
+        pin.updateFramePlacements(self.model, self.data)
+        return np.array(
+            [pin.getFrameVelocity(self.model, self.data, f, pin.LOCAL_WORLD_ALIGNED).linear for f in self.foot_ids]
+        )
+
+    def standing_torque(self) -> np.ndarray:
+        """Joint torques holding the standing configuration with all feet down (least-norm forces)."""
+        q = self.q_stand
+        g = pin.computeGeneralizedGravity(self.model, self.data, q)
+        J = self.foot_jacobians(q).reshape(-1, self.nv)
+        # g = S^T tau + J^T lam: the base rows fix lam (least norm), the joint rows then give tau.
+        lam = np.linalg.lstsq(J[:, :6].T, g[:6], rcond=None)[0]
+        return g[6:] - J[:, 6:].T @ lam
+
+
+def _frames_like(model: pin.Model, word: str) -> list[str]:
+    return [f.name for f in model.frames if word in f.name]
+
+
+def load_robot(
+    spec: str,
+    feet: list[str],
+    standing: list[float] | None = None,
+    torque_limit: float | list[float] | None = None,
+) -> Robot:
+    """Load a robot by example-robot-data name or URDF path (free-flyer base added).
+
+    ``standing`` overrides the joint part of the standing configuration (model's joint order).
+    ``torque_limit`` overrides the model's effort limits (one number or one per joint).
+    """
+    collision_model = visual_model = None
+    urdf_path = None
+    q_ref = None
+    if spec.endswith(".urdf") or os.path.sep in spec:
+        if not os.path.isfile(spec):
+            raise TaskError("robot.model", f"no URDF file at '{spec}'; give an example-robot-data name or a path")
+        urdf_path = os.path.abspath(spec)
+        try:
+            model = pin.buildModelFromUrdf(urdf_path, pin.JointModelFreeFlyer())
+        except Exception as exc:  # pinocchio raises plain RuntimeError/ValueError
+            raise TaskError("robot.model", f"cannot parse URDF '{spec}': {str(exc).splitlines()[0]}") from None
+        mesh_dir = os.path.dirname(os.path.dirname(urdf_path))
+        try:
+            collision_model = pin.buildGeomFromUrdf(model, urdf_path, pin.COLLISION, package_dirs=[mesh_dir])
+            visual_model = pin.buildGeomFromUrdf(model, urdf_path, pin.VISUAL, package_dirs=[mesh_dir])
+        except Exception:
+            collision_model = visual_model = None
+    else:
+        import example_robot_data as erd
+
+        if spec not in erd.ROBOTS:
+            known = ", ".join(sorted(erd.ROBOTS))
+            raise TaskError("robot.model", f"unknown robot '{spec}'; use a .urdf path or one of: {known}")
+        wrapper = erd.load(spec)
+        model = wrapper.model
+        collision_model, visual_model = wrapper.collision_model, wrapper.visual_model
+        urdf_path = getattr(wrapper, "urdf", None)
+        q_ref = np.array(wrapper.q0, dtype=float)
+    if model.nq < 7 or model.joints[1].shortname() != "JointModelFreeFlyer":
+        raise TaskError("robot.model", f"'{spec}' has no free-flyer base joint; pdircol plans floating-base robots")
+    if any(model.joints[i].nv != 1 for i in range(2, model.njoints)):
+        raise TaskError(
+            "robot.model", f"'{spec}' has multi-DoF joints besides the base; only 1-DoF joints are supported"
+        )
+
+    foot_ids = []
+    for i, name in enumerate(feet):
+        if not model.existFrame(name):
+            hint = ", ".join(_frames_like(model, "foot") or _frames_like(model, "FOOT") or [])
+            raise TaskError(
+                f"robot.feet[{i}]", f"no frame '{name}' in '{spec}'" + (f"; frames like it: {hint}" if hint else "")
+            )
+        foot_ids.append(model.getFrameId(name))
+    if len(set(feet)) != len(feet):
+        raise TaskError("robot.feet", "a foot frame is listed twice")
+
+    nu = model.nv - 6
+    if q_ref is None:
+        q_ref = pin.neutral(model)
+    q_stand = q_ref.copy()
+    if standing is not None:
+        standing = np.asarray(standing, dtype=float)
+        if standing.shape != (nu,):
+            raise TaskError("robot.standing", f"needs {nu} joint angles (model order), got {standing.size}")
+        q_stand[7:] = standing
+    q_stand[3:7] = [0, 0, 0, 1]
+    # Put the ground at z = 0 for the contact frames at the standing configuration.
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, q_stand)
+    z = np.array([data.oMf[f].translation[2] for f in foot_ids])
+    if np.ptp(z) > 0.02:
+        raise TaskError(
+            "robot.standing",
+            f"feet are not level at the standing configuration (heights differ by {np.ptp(z):.3f} m)",
+        )
+    q_stand[2] -= z.mean()
+    q_stand[:2] = 0.0
+
+    if torque_limit is None:
+        tau_limit = np.array(model.effortLimit[6:], dtype=float)
+    else:
+        tau_limit = np.broadcast_to(np.asarray(torque_limit, dtype=float), (nu,)).copy()
+    if np.any(~np.isfinite(tau_limit)) or np.any(tau_limit <= 0):
+        raise TaskError("limits.torque", "the model has no finite torque limits; set limits.torque in the task")
+    q_lower = np.array(model.lowerPositionLimit[7:], dtype=float)
+    q_upper = np.array(model.upperPositionLimit[7:], dtype=float)
+    bad = ~(np.isfinite(q_lower) & np.isfinite(q_upper) & (q_lower < q_upper))
+    q_lower[bad], q_upper[bad] = -np.pi, np.pi
+    v_limit = np.array(model.velocityLimit[6:], dtype=float)
+    v_limit[~np.isfinite(v_limit) | (v_limit <= 0)] = 100.0
+
+    return Robot(
+        name=spec,
+        model=model,
+        feet=list(feet),
+        foot_ids=foot_ids,
+        q_stand=q_stand,
+        tau_limit=tau_limit,
+        q_lower=q_lower,
+        q_upper=q_upper,
+        v_limit=v_limit,
+        urdf_path=urdf_path,
+        collision_model=collision_model,
+        visual_model=visual_model,
+    )

@@ -1,0 +1,191 @@
+"""IPOPT on a :class:`~pdircol.transcription.Transcription`, through cyipopt (IPOPT 3.14 + MUMPS).
+
+Exact sparse first derivatives; the Hessian of the Lagrangian is approximated by L-BFGS (Pinocchio has no
+second derivatives of the constrained dynamics). Variables are scaled so that all are of order one.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+
+import cyipopt
+import numpy as np
+
+from .transcription import Transcription
+
+DEFAULT_OPTIONS = {
+    "tol": 1e-6,
+    "constr_viol_tol": 1e-8,
+    "acceptable_tol": 1e-4,
+    "acceptable_constr_viol_tol": 1e-7,
+    "max_iter": 3000,
+    "hessian_approximation": "limited-memory",
+    "limited_memory_max_history": 10,
+    "mu_strategy": "adaptive",
+    "linear_solver": "mumps",
+    "print_level": 0,
+    "sb": "yes",
+}
+
+STATUS = {
+    0: "Solve_Succeeded",
+    1: "Solved_To_Acceptable_Level",
+    2: "Infeasible_Problem_Detected",
+    3: "Search_Direction_Becomes_Too_Small",
+    4: "Diverging_Iterates",
+    5: "User_Requested_Stop",
+    6: "Feasible_Point_Found",
+    -1: "Maximum_Iterations_Exceeded",
+    -2: "Restoration_Failed",
+    -3: "Error_In_Step_Computation",
+    -4: "Maximum_CpuTime_Exceeded",
+    -10: "Not_Enough_Degrees_Of_Freedom",
+    -11: "Invalid_Problem_Definition",
+    -12: "Invalid_Option",
+    -13: "Invalid_Number_Detected",
+    -100: "Unrecoverable_Exception",
+    -101: "NonIpopt_Exception_Thrown",
+    -102: "Insufficient_Memory",
+    -199: "Internal_Error",
+}
+
+
+@dataclass
+class SolveResult:
+    y: np.ndarray
+    status: str
+    status_code: int
+    converged: bool
+    iterations: int
+    objective: float
+    solve_time_s: float
+    build_time_s: float
+    n_variables: int
+    n_constraints: int
+    constraint_violation: float
+    timing: dict = field(default_factory=dict)
+
+
+class _Problem:
+    """cyipopt callbacks in scaled variables ``z = y / scale``."""
+
+    def __init__(self, tr: Transcription, y0: np.ndarray, progress):
+        self.tr = tr
+        self.progress = progress
+        n = tr.n
+        scale = np.ones(n)
+        W = scale[: tr.K * tr.nw].reshape(tr.K, tr.nw)
+        W[:, tr.nx :] = np.maximum(tr.robot.tau_limit, 1.0) * 0.5
+        scale[tr.K * tr.nw :] = tr.task.dt[1]
+        self.scale = scale
+        blocks = tr.constraint_blocks(y0, True)
+        rows, cols, lo, hi, self.names = [], [], [], [], []
+        r0 = 0
+        for name, g, glo, ghi, parts in blocks:
+            m = g.size
+            for c, _J in parts:
+                rr, cc = np.meshgrid(np.arange(r0, r0 + m), c, indexing="ij")
+                rows.append(rr.ravel())
+                cols.append(cc.ravel())
+            lo.append(glo)
+            hi.append(ghi)
+            self.names += [name] * m
+            r0 += m
+        self.rows = np.concatenate(rows)
+        self.cols = np.concatenate(cols)
+        self.col_scale = scale[self.cols]
+        self.m = r0
+        self.cl, self.cu = np.concatenate(lo), np.concatenate(hi)
+        self.n_evals = {"f": 0, "g": 0, "jac": 0, "grad": 0}
+        self.eval_time = 0.0
+        self.best = (np.inf, np.inf, y0.copy())  # (violation, objective, y)
+        self.iterations = 0
+        self.last_y = y0.copy()
+
+    def objective(self, z):
+        t = time.perf_counter()
+        self.n_evals["f"] += 1
+        J = self.tr.objective(z * self.scale, False)
+        self.eval_time += time.perf_counter() - t
+        return J
+
+    def gradient(self, z):
+        t = time.perf_counter()
+        self.n_evals["grad"] += 1
+        _, g = self.tr.objective(z * self.scale, True)
+        self.eval_time += time.perf_counter() - t
+        return g * self.scale
+
+    def constraints(self, z):
+        t = time.perf_counter()
+        self.n_evals["g"] += 1
+        g = np.concatenate([b[1] for b in self.tr.constraint_blocks(z * self.scale, False)])
+        self.eval_time += time.perf_counter() - t
+        return g
+
+    def jacobianstructure(self):
+        return self.rows, self.cols
+
+    def jacobian(self, z):
+        t = time.perf_counter()
+        self.n_evals["jac"] += 1
+        vals = [J.ravel() for b in self.tr.constraint_blocks(z * self.scale, True) for _, J in b[4]]
+        self.eval_time += time.perf_counter() - t
+        return np.concatenate(vals) * self.col_scale
+
+    def intermediate(self, alg_mod, iter_count, obj_value, inf_pr, inf_du, mu, d_norm, regularization_size,
+                     alpha_du, alpha_pr, ls_trials):  # fmt: skip
+        self.iterations = iter_count
+        try:
+            it = self.problem.get_current_iterate(scaled=False)
+            if it is not None and alg_mod == 0:
+                y = np.asarray(it["x"]) * self.scale
+                self.last_y = y
+                key = (max(inf_pr, 1e-9), obj_value)
+                if key < self.best[:2]:
+                    self.best = (key[0], key[1], y.copy())
+        except Exception:  # older cyipopt: no iterate access; the final x is still returned
+            pass
+        if self.progress:
+            if iter_count % 20 == 0:
+                print(f"{'iter':>5} {'objective':>12} {'inf_pr':>9} {'inf_du':>9} {'lg(mu)':>6} {'alpha':>8}",
+                      file=sys.stderr)  # fmt: skip
+            lgmu = np.log10(mu) if mu > 0 else -np.inf
+            print(f"{iter_count:5d} {obj_value:12.5e} {inf_pr:9.2e} {inf_du:9.2e} {lgmu:6.1f} {alpha_pr:8.2e}"
+                  f"{' r' if alg_mod else ''}", file=sys.stderr, flush=True)  # fmt: skip
+        return True
+
+
+def solve(tr: Transcription, y0: np.ndarray | None = None, options: dict | None = None, progress: bool = True,
+          build_start: float | None = None) -> SolveResult:  # fmt: skip
+    """Solve the NLP from ``y0`` (default: the transcription's initial guess)."""
+    t_build = time.perf_counter() if build_start is None else build_start
+    y0 = tr.initial_guess() if y0 is None else np.clip(y0, tr.lb, tr.ub)
+    cb = _Problem(tr, y0, progress)
+    opts = dict(DEFAULT_OPTIONS)
+    opts.update(options or {})
+    nlp = cyipopt.Problem(n=tr.n, m=cb.m, problem_obj=cb, lb=tr.lb / cb.scale, ub=tr.ub / cb.scale,
+                          cl=cb.cl, cu=cb.cu)  # fmt: skip
+    cb.problem = nlp
+    for k, v in opts.items():
+        nlp.add_option(k, v)
+    build_time = time.perf_counter() - t_build
+    t0 = time.perf_counter()
+    z, info = nlp.solve(y0 / cb.scale)
+    solve_time = time.perf_counter() - t0
+    y = np.asarray(z) * cb.scale
+    code = int(info["status"])
+    status = STATUS.get(code, str(code))
+    g = np.asarray(info["g"])
+    viol = float(max(np.max(cb.cl - g, initial=0.0), np.max(g - cb.cu, initial=0.0)))
+    converged = code in (0, 1)
+    if not converged and np.isfinite(cb.best[0]) and cb.best[0] < viol:
+        y = cb.best[2]
+    return SolveResult(
+        y=y, status=status, status_code=code, converged=converged, iterations=cb.iterations,
+        objective=float(info["obj_val"]), solve_time_s=solve_time, build_time_s=build_time,
+        n_variables=tr.n, n_constraints=cb.m, constraint_violation=viol,
+        timing={"evaluation_s": cb.eval_time, "evaluations": dict(cb.n_evals)},
+    )  # fmt: skip

@@ -1,0 +1,282 @@
+"""Task specification: robot, contact sequence, final-phase goal, limits, cost and solver options (TOML).
+
+Every problem with the file raises :class:`~pdircol.errors.TaskError` naming the TOML field and the fix.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import TaskError
+
+INF = math.inf
+GOAL_KEYS = ("x", "y", "z", "roll_deg", "pitch_deg", "yaw_deg")
+
+
+@dataclass
+class Task:
+    """A planning problem. Times in s, lengths in m, angles in deg (goal) or rad (internally)."""
+
+    name: str
+    robot: str
+    feet: list[str]
+    contacts: list[tuple[bool, ...]]
+    knots: list[int]  # knots per phase, both ends included (the boundary knot is duplicated)
+    goal: dict[str, tuple[float, float]] = field(default_factory=dict)
+    standing: list[float] | None = None
+    torque: float | list[float] | None = None
+    friction: float = 0.4
+    dt: tuple[float, float] = (0.005, 0.1)
+    swing_dt: tuple[float, float] | None = None  # time-step bounds in phases with a foot in the air
+    total_time: tuple[float, float] = (0.01, INF)
+    phase_duration: tuple[float, float] = (0.0, INF)
+    flight_duration: tuple[float, float] = (0.0, INF)
+    guard_tolerance: float = 5e-4  # eq. 18
+    penetration_tolerance: float = 1e-4  # eq. 26
+    stance_drift: float = 1e-3  # max stance-foot displacement from its touchdown point (m)
+    stance_speed: float = 5e-3  # max stance-foot speed at the knots (m/s)
+    liftoff_force: float | None = None  # max vertical force of a foot about to lift (N), section VI.A.1
+    impulse_bound: float | None = None  # |qd+ - qd-| <= d per coordinate, section VII.2
+    swing_height: float = 0.0  # min foot height at the middle knot of each swing phase (m)
+    uniform_dt: bool = False  # equal time steps within each phase
+    base_velocity: float = 10.0  # bound on each base velocity coordinate (m/s, rad/s)
+    cost: dict[str, float] = field(default_factory=dict)
+    solver: dict = field(default_factory=dict)
+    guess: dict = field(default_factory=dict)
+    path: str | None = None
+
+    @property
+    def n_phases(self) -> int:
+        return len(self.contacts)
+
+    @property
+    def n_nodes(self) -> int:
+        """Distinct time instants (the paper's N): knots minus duplicated boundary knots."""
+        return sum(self.knots) - (self.n_phases - 1)
+
+
+def _num(value, fld: str, positive: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise TaskError(fld, f"expected a number, got {value!r}")
+    x = float(value)
+    if math.isnan(x) or (positive and not x > 0):
+        raise TaskError(fld, f"expected a positive number, got {value!r}")
+    return x
+
+
+def _interval(value, fld: str, allow_scalar: bool = True) -> tuple[float, float]:
+    """A number (equality) or ``[lo, hi]`` (``inf``/``-inf`` allowed, TOML spelling ``inf``)."""
+    if isinstance(value, list):
+        if len(value) != 2:
+            raise TaskError(fld, f"expected [lo, hi], got {len(value)} values")
+        lo, hi = _num(value[0], fld), _num(value[1], fld)
+        if lo > hi:
+            raise TaskError(fld, f"lower bound {lo} is above upper bound {hi}")
+        return lo, hi
+    if not allow_scalar:
+        raise TaskError(fld, f"expected [lo, hi], got {value!r}")
+    x = _num(value, fld)
+    if math.isinf(x):
+        raise TaskError(fld, "an equality must be finite; use [lo, hi] for a bound")
+    return x, x
+
+
+def _table(doc: dict, key: str) -> dict:
+    value = doc.get(key, {})
+    if not isinstance(value, dict):
+        raise TaskError(key, f"must be a table ([{key}]), got {type(value).__name__}")
+    return value
+
+
+def _check_keys(table: dict, allowed, prefix: str):
+    for k in table:
+        if k not in allowed:
+            raise TaskError(f"{prefix}.{k}", f"unknown key; allowed: {', '.join(allowed)}")
+
+
+def distribute_knots(n_nodes: int, n_phases: int) -> list[int]:
+    """Split ``n_nodes`` distinct time instants into knots per phase (each phase >= 1 interval)."""
+    intervals = n_nodes - 1
+    base, extra = divmod(intervals, n_phases)
+    counts = [base] * n_phases
+    # Extra intervals go to the middle phases first (the motion, not the standing ends).
+    order = sorted(range(n_phases), key=lambda i: (abs(i - (n_phases - 1) / 2), i))
+    for i in order[:extra]:
+        counts[i] += 1
+    return [c + 1 for c in counts]
+
+
+def parse_task(doc: dict, path: str | None = None) -> Task:
+    """Validate a task dictionary (as read from TOML) and build a :class:`Task`."""
+    _check_keys(doc, ("name", "robot", "phases", "goal", "limits", "cost", "solver", "guess"), "task")
+    name = doc.get("name", Path(path).stem if path else "task")
+    if not isinstance(name, str):
+        raise TaskError("name", "must be a string")
+
+    robot = _table(doc, "robot")
+    _check_keys(robot, ("model", "feet", "standing"), "robot")
+    model = robot.get("model")
+    if not isinstance(model, str) or not model:
+        raise TaskError("robot.model", "give an example-robot-data name (e.g. 'hyq') or a path to a .urdf")
+    if path and (model.endswith(".urdf") or "/" in model) and not Path(model).is_absolute():
+        model = str((Path(path).parent / model).resolve())
+    feet = robot.get("feet")
+    if not isinstance(feet, list) or not feet or not all(isinstance(f, str) for f in feet):
+        raise TaskError("robot.feet", 'give the contact frame names, e.g. ["lf_foot", "rf_foot", ...]')
+    standing = robot.get("standing")
+    if standing is not None:
+        if not isinstance(standing, list):
+            raise TaskError("robot.standing", "give the joint angles of the standing configuration (rad)")
+        standing = [_num(x, "robot.standing") for x in standing]
+
+    phases = _table(doc, "phases")
+    _check_keys(phases, ("contacts", "nodes", "uniform_dt"), "phases")
+    contacts = phases.get("contacts")
+    if not isinstance(contacts, list) or not contacts:
+        raise TaskError("phases.contacts", 'give one contact string per phase, e.g. ["1111", "0000", "1111"]')
+    masks = []
+    for i, c in enumerate(contacts):
+        if not isinstance(c, str) or len(c) != len(feet) or set(c) - {"0", "1"}:
+            raise TaskError(
+                f"phases.contacts[{i}]",
+                f"{c!r} must be {len(feet)} characters of 0/1, one per foot in robot.feet",
+            )
+        masks.append(tuple(ch == "1" for ch in c))
+    if not any(masks[0]):
+        raise TaskError("phases.contacts[0]", "the motion starts standing: the first phase needs a foot on the ground")
+    for i in range(1, len(masks)):
+        if masks[i] == masks[i - 1]:
+            raise TaskError(f"phases.contacts[{i}]", "is the same as the phase before; merge the two phases")
+    nodes = phases.get("nodes")
+    s = len(masks)
+    if isinstance(nodes, int) and not isinstance(nodes, bool):
+        if nodes < s + 1:
+            raise TaskError("phases.nodes", f"{nodes} nodes cannot hold {s} phases; use at least {s + 1}")
+        knots = distribute_knots(nodes, s)
+    elif isinstance(nodes, list):
+        if len(nodes) != s or not all(isinstance(n, int) and not isinstance(n, bool) for n in nodes):
+            raise TaskError("phases.nodes", f"give one integer per phase ({s}), or a total")
+        if min(nodes) < 2:
+            raise TaskError("phases.nodes", "every phase needs at least 2 nodes (one interval)")
+        knots = list(nodes)
+    else:
+        raise TaskError("phases.nodes", "give the total number of nodes (integer) or one count per phase")
+
+    uniform = phases.get("uniform_dt", False)
+    if not isinstance(uniform, bool):
+        raise TaskError("phases.uniform_dt", "must be true or false")
+
+    goal_t = _table(doc, "goal")
+    _check_keys(goal_t, GOAL_KEYS, "goal")
+    goal = {k: _interval(v, f"goal.{k}") for k, v in goal_t.items()}
+    for k in ("roll_deg", "pitch_deg"):
+        if k in goal and max(abs(goal[k][0]), abs(goal[k][1])) >= 80 and not math.isinf(goal[k][1]):
+            raise TaskError(f"goal.{k}", "must stay within +-80 deg (Euler-angle singularity)")
+    if "z" in goal and goal["z"][1] <= 0:
+        raise TaskError("goal.z", "the base must stay above the ground (z > 0)")
+
+    limits = _table(doc, "limits")
+    lim_keys = (
+        "torque", "friction", "dt", "swing_dt", "total_time", "phase_duration", "flight_duration", "guard_tolerance",
+        "penetration_tolerance", "stance_drift", "stance_speed", "liftoff_force", "impulse_bound",
+        "swing_height", "base_velocity",
+    )  # fmt: skip
+    _check_keys(limits, lim_keys, "limits")
+    kw = {}
+    if "torque" in limits:
+        t = limits["torque"]
+        kw["torque"] = (
+            [_num(x, "limits.torque", True) for x in t] if isinstance(t, list) else _num(t, "limits.torque", True)
+        )
+    if "friction" in limits:
+        kw["friction"] = _num(limits["friction"], "limits.friction", True)
+    for k in ("dt", "swing_dt", "total_time", "phase_duration", "flight_duration"):
+        if k in limits:
+            lo, hi = _interval(limits[k], f"limits.{k}", allow_scalar=False)
+            if lo < 0:
+                raise TaskError(f"limits.{k}", "times must be non-negative")
+            kw[k] = (lo, hi)
+    for k in ("dt", "swing_dt"):
+        if k in kw and kw[k][0] <= 0:
+            raise TaskError(f"limits.{k}", "the minimum time step must be positive, e.g. [0.005, 0.1]")
+    for k in ("guard_tolerance", "penetration_tolerance", "stance_drift", "stance_speed", "base_velocity"):
+        if k in limits:
+            kw[k] = _num(limits[k], f"limits.{k}", True)
+    for k in ("liftoff_force", "impulse_bound"):
+        if k in limits:
+            kw[k] = _num(limits[k], f"limits.{k}", True)
+    if "swing_height" in limits:
+        kw["swing_height"] = _num(limits["swing_height"], "limits.swing_height")
+
+    cost = _table(doc, "cost")
+    _check_keys(cost, ("joint_velocity", "torque", "base_acceleration"), "cost")
+    cost = {k: _num(v, f"cost.{k}") for k, v in cost.items()}
+    for k, v in cost.items():
+        if v < 0:
+            raise TaskError(f"cost.{k}", "weights must be >= 0")
+
+    solver = _table(doc, "solver")
+    _check_keys(solver, ("tol", "max_iter", "hessian_approximation", "ipopt"), "solver")
+    if "hessian_approximation" in solver and solver["hessian_approximation"] not in ("limited-memory",):
+        raise TaskError(
+            "solver.hessian_approximation",
+            "only 'limited-memory' is available (no second derivatives of the constrained dynamics)",
+        )
+    if "max_iter" in solver and (not isinstance(solver["max_iter"], int) or solver["max_iter"] < 1):
+        raise TaskError("solver.max_iter", "must be a positive integer")
+    if "tol" in solver:
+        _num(solver["tol"], "solver.tol", True)
+    if "ipopt" in solver and not isinstance(solver["ipopt"], dict):
+        raise TaskError("solver.ipopt", "must be a table of IPOPT options")
+
+    guess = _table(doc, "guess")
+    _check_keys(guess, ("dt", "trajectory"), "guess")
+    if "dt" in guess:
+        _num(guess["dt"], "guess.dt", True)
+
+    task = Task(
+        name=name, robot=model, feet=list(feet), contacts=masks, knots=knots, goal=goal, standing=standing,
+        cost=cost, solver=dict(solver), guess=dict(guess), path=path, uniform_dt=uniform, **kw,
+    )  # fmt: skip
+    _check_feasibility(task)
+    return task
+
+
+def _check_feasibility(task: Task):
+    """Reject specifications that no trajectory can satisfy (before building the NLP)."""
+    dmin, dmax = task.dt
+    intervals = [k - 1 for k in task.knots]
+    tmin_reach, tmax_reach = dmin * sum(intervals), dmax * sum(intervals)
+    lo, hi = task.total_time
+    if lo > tmax_reach or hi < tmin_reach:
+        raise TaskError(
+            "limits.total_time",
+            f"[{lo}, {hi}] s cannot be met with {sum(intervals)} intervals of {dmin}-{dmax} s; "
+            "change the bounds, limits.dt or phases.nodes",
+        )
+    plo, phi = task.phase_duration
+    for i, n in enumerate(intervals):
+        if plo > dmax * n:
+            raise TaskError(
+                "limits.phase_duration",
+                f"phase {i} has {n} intervals of at most {dmax} s, shorter than {plo} s; add nodes",
+            )
+        if phi < dmin * n:
+            raise TaskError("limits.phase_duration", f"phase {i} cannot be shorter than {dmin * n:.3f} s")
+    if task.liftoff_force is not None and task.liftoff_force < 2e-3:
+        raise TaskError("limits.liftoff_force", "must be >= 0.002 N (the smoothed friction cone needs f_z > 0)")
+
+
+def load_task(path: str | Path) -> Task:
+    """Read and validate a TOML task file."""
+    path = Path(path)
+    if not path.is_file():
+        raise TaskError("task", f"no task file at '{path}'")
+    try:
+        doc = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise TaskError("task", f"'{path}' is not valid TOML: {exc}") from None
+    return parse_task(doc, str(path))

@@ -1,0 +1,280 @@
+"""Plans as trajectories: knots, the collocation spline sampled at 250 Hz, physical checks, files.
+
+The state between two knots is the cubic Hermite spline of the collocation (paper section VI.A): it matches
+``x`` and ``f(x, u)`` at both ends. Torques are interpolated linearly. Accelerations and contact forces along
+the dense trajectory are evaluated through the phase dynamics (eq. 13, 24).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from . import projected
+from .coordinates import from_pinocchio, to_pinocchio
+from .dynamics import PhaseDynamics
+from .robot import Robot
+
+DENSE_RATE_HZ = 250.0
+
+
+@dataclass
+class Trajectory:
+    """Knots in Pinocchio conventions. A phase switch is two consecutive knots with the same ``t``."""
+
+    robot: Robot
+    t: np.ndarray  # (N,)
+    q: np.ndarray  # (N, nq)
+    v: np.ndarray  # (N, nv)
+    tau: np.ndarray  # (N, nu)
+    contact: np.ndarray  # (N, nfeet) bool
+    phase: np.ndarray  # (N,) int
+    contacts: list  # contact mask per phase
+
+    # construction ----------------------------------------------------------------------------------
+    @classmethod
+    def from_solution(cls, tr, y) -> Trajectory:
+        S, V, U, DT = tr.split(y)
+        t = np.zeros(tr.K)
+        dt_after = {k: DT[i] for i, (k, _) in enumerate(tr.intervals)}
+        for k in range(1, tr.K):  # a post-switch knot keeps the switching time of the knot before it
+            t[k] = t[k - 1] + (dt_after[k - 1] if tr.knot_phase[k] == tr.knot_phase[k - 1] else 0.0)
+        q = np.array([to_pinocchio(s) for s in S])
+        contact = np.array([tr.task.contacts[p] for p in tr.knot_phase], dtype=bool)
+        return cls(tr.robot, t, q, V.copy(), U.copy(), contact, tr.knot_phase.copy(), list(tr.task.contacts))
+
+    @classmethod
+    def load(cls, path, robot: Robot) -> Trajectory:
+        z = np.load(path)
+        phase = z["phase"].astype(int)
+        contacts = []
+        for p in range(int(phase.max()) + 1):
+            contacts.append(tuple(bool(b) for b in z["contact"][np.flatnonzero(phase == p)[0]]))
+        return cls(robot, z["t"], z["q"], z["v"], z["tau"], z["contact"].astype(bool), phase, contacts)
+
+    # geometry of the knots --------------------------------------------------------------------------
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1] - self.t[0])
+
+    def phase_durations(self) -> list[float]:
+        return [float(np.ptp(self.t[self.phase == p])) for p in range(len(self.contacts))]
+
+    def _dyn(self, p) -> PhaseDynamics:
+        cache = self.__dict__.setdefault("_dyn_cache", {})
+        mask = self.contacts[p]
+        if mask not in cache:
+            cache[mask] = PhaseDynamics(self.robot, mask)
+        return cache[mask]
+
+    def knot_rates(self):
+        """``f(x, u)`` at every knot in optimizer coordinates, and contact forces (list of (k,3))."""
+        S = np.array([from_pinocchio(q) for q in self.q])
+        F = np.empty((len(self.t), 2 * self.robot.nv))
+        lam = [None] * len(self.t)
+        for p in range(len(self.contacts)):
+            ks = np.flatnonzero(self.phase == p)
+            ev = self._dyn(p).evaluate(S[ks], self.v[ks], self.tau[ks], derivatives=False)
+            F[ks] = ev.f
+            for i, k in enumerate(ks):
+                lam[k] = ev.lam[i].reshape(-1, 3)
+        return S, F, lam
+
+    # dense sampling --------------------------------------------------------------------------------
+    def sample(self, rate_hz: float = DENSE_RATE_HZ) -> dict:
+        """Samples of the collocation spline at ``rate_hz`` (states Hermite, torques linear).
+
+        Returns ``t, q, v, a, tau, contact, forces (T, nfeet, 3), phase``; a sample that falls on a switch
+        belongs to the new phase.
+        """
+        S, F, _ = self.knot_rates()
+        X = np.concatenate([S, self.v], axis=1)
+        nv = self.robot.nv
+        T = self.duration
+        ts = np.arange(0.0, T + 1e-9, 1.0 / rate_hz)
+        if ts[-1] < T - 1e-9:
+            ts = np.append(ts, T)
+        left = [k for k in range(len(self.t) - 1) if self.phase[k] == self.phase[k + 1]]
+        left = np.array(left)
+        starts = self.t[left]
+        idx = np.clip(np.searchsorted(starts, ts, side="right") - 1, 0, len(left) - 1)
+        kl = left[idx]
+        kr = kl + 1
+        h = self.t[kr] - self.t[kl]
+        s = np.clip((ts - self.t[kl]) / h, 0.0, 1.0)[:, None]
+        h = h[:, None]
+        h00, h10, h01, h11 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, -2 * s**3 + 3 * s**2, s**3 - s**2
+        Xs = h00 * X[kl] + h10 * h * F[kl] + h01 * X[kr] + h11 * h * F[kr]
+        Us = (1 - s) * self.tau[kl] + s * self.tau[kr]
+        phase = self.phase[kl]
+        nf = self.robot.nfeet
+        A = np.empty((len(ts), nv))
+        forces = np.zeros((len(ts), nf, 3))
+        for p in range(len(self.contacts)):
+            sel = np.flatnonzero(phase == p)
+            if not len(sel):
+                continue
+            ev = self._dyn(p).evaluate(Xs[sel, :nv], Xs[sel, nv:], Us[sel], derivatives=False)
+            A[sel] = ev.f[:, nv:]
+            stance = np.flatnonzero(self.contacts[p])
+            if len(stance):
+                forces[np.ix_(sel, stance)] = ev.lam.reshape(len(sel), len(stance), 3)
+        q = np.array([to_pinocchio(x[:nv]) for x in Xs])
+        contact = np.array([self.contacts[p] for p in phase], dtype=bool)
+        return dict(t=ts, q=q, v=Xs[:, nv:], a=A, tau=Us, contact=contact, forces=forces, phase=phase)
+
+    # checks -----------------------------------------------------------------------------------------
+    def checks(self, mu: float, dense: dict | None = None) -> dict:
+        """Physical consistency of the plan (report.json ``checks``)."""
+        r = self.robot
+        dense = self.sample() if dense is None else dense
+        S, F, lam = self.knot_rates()
+        nv = r.nv
+
+        def eta(q, v, a, mask):
+            if not any(mask):
+                return 0.0
+            Jc = projected.constraint_jacobian(r, q, mask)
+            return float(np.max(np.abs(Jc @ a + projected.constraint_drift(r, q, v, mask))))
+
+        eta_nodes = max(eta(self.q[k], self.v[k], F[k, nv:], self.contacts[self.phase[k]]) for k in range(len(self.t)))
+        eta_dense = max(
+            eta(dense["q"][i], dense["v"][i], dense["a"][i], self.contacts[dense["phase"][i]])
+            for i in range(len(dense["t"]))
+        )
+        speed, drift, margin = 0.0, 0.0, np.inf
+        touchdown = {}
+        for k in range(len(self.t)):
+            mask = self.contacts[self.phase[k]]
+            p = r.foot_positions(self.q[k])
+            vel = r.foot_velocities(self.q[k], self.v[k])
+            stance = [j for j in range(r.nfeet) if mask[j]]
+            for i, j in enumerate(stance):
+                key = (j, self._stance_id(k, j))
+                touchdown.setdefault(key, p[j].copy())
+                drift = max(drift, float(np.linalg.norm(p[j] - touchdown[key])))
+                speed = max(speed, float(np.linalg.norm(vel[j])))
+                f = lam[k][i]
+                margin = min(margin, float(mu * f[2] - np.hypot(f[0], f[1])))
+        stance_dense = dense["contact"]
+        fd = dense["forces"]
+        m_dense = mu * fd[..., 2] - np.hypot(fd[..., 0], fd[..., 1])
+        if stance_dense.any():
+            margin = min(margin, float(m_dense[stance_dense].min()))
+        pen_knots = max(float(-r.foot_positions(q)[:, 2].min()) for q in self.q)
+        pen_dense = max(float(-r.foot_positions(q)[:, 2].min()) for q in dense["q"])
+        return {
+            "eta_max_nodes": eta_nodes,
+            "eta_max_dense": eta_dense,
+            "stance_foot_speed_max": speed,
+            "stance_foot_drift_max": drift,
+            "friction_cone_margin_min": margin,
+            "penetration_max": max(pen_knots, 0.0),
+            "penetration_max_dense": max(pen_dense, 0.0),
+            "torque_abs_max": float(np.abs(self.tau).max()),
+            "torque_limit_ratio_max": float(np.max(np.abs(self.tau) / r.tau_limit)),
+        }
+
+    def _stance_id(self, k, j):
+        """Index of the stance interval of foot ``j`` that knot ``k`` is in (changes after each flight)."""
+        n, prev = 0, True
+        for p in range(self.phase[k] + 1):
+            on = self.contacts[p][j]
+            if on and not prev:
+                n += 1
+            prev = on
+        return n
+
+    def rollout_errors(self, substeps: int = 20) -> dict:
+        """Executability: from each knot, integrate Pinocchio's constrained dynamics (RK4 on the manifold)
+        with the plan's linearly interpolated torques to the next knot and compare.
+
+        Returns the max position error (base and feet, m), linear velocity error (base and feet, world
+        frame, m/s) and joint velocity error (rad/s) over all intervals.
+        """
+        r = self.robot
+        m = r.model
+        pos_err = vel_err = joint_err = 0.0
+        for k in range(len(self.t) - 1):
+            if self.phase[k] != self.phase[k + 1]:
+                continue
+            cs = r.contact_set(self.contacts[self.phase[k]])
+            h = (self.t[k + 1] - self.t[k]) / substeps
+            q, v = self.q[k].copy(), self.v[k].copy()
+
+            def acc(q, v, s, k=k, cs=cs):
+                tau = np.zeros(m.nv)
+                tau[6:] = (1 - s) * self.tau[k] + s * self.tau[k + 1]
+                if cs.k == 0:
+                    return pin.aba(m, cs.data, q, v, tau).copy()
+                return pin.constraintDynamics(m, cs.data, q, v, tau, cs.models, cs.datas, r.prox).copy()
+
+            ds = 1.0 / substeps
+            for i in range(substeps):
+                s0 = i * ds
+                k1v, k1a = v, acc(q, v, s0)
+                q2 = pin.integrate(m, q, 0.5 * h * k1v)
+                k2v, k2a = v + 0.5 * h * k1a, acc(q2, v + 0.5 * h * k1a, s0 + 0.5 * ds)
+                q3 = pin.integrate(m, q, 0.5 * h * k2v)
+                k3v, k3a = v + 0.5 * h * k2a, acc(q3, v + 0.5 * h * k2a, s0 + 0.5 * ds)
+                q4 = pin.integrate(m, q, h * k3v)
+                k4v, k4a = v + h * k3a, acc(q4, v + h * k3a, s0 + ds)
+                q = pin.integrate(m, q, h / 6 * (k1v + 2 * k2v + 2 * k3v + k4v))
+                v = v + h / 6 * (k1a + 2 * k2a + 2 * k3a + k4a)
+            qp, vp = self.q[k + 1], self.v[k + 1]
+            pe = np.linalg.norm(r.foot_positions(q) - r.foot_positions(qp), axis=1).max()
+            pos_err = max(pos_err, float(pe), float(np.linalg.norm(q[:3] - qp[:3])))
+            ve = np.linalg.norm(r.foot_velocities(q, v) - r.foot_velocities(qp, vp), axis=1).max()
+            vb = np.linalg.norm(_base_world_velocity(q, v) - _base_world_velocity(qp, vp))
+            vel_err = max(vel_err, float(ve), float(vb))
+            joint_err = max(joint_err, float(np.abs(v[6:] - vp[6:]).max()))
+        return {"position_m": pos_err, "linear_velocity_m_s": vel_err, "joint_velocity_rad_s": joint_err}
+
+    # files ------------------------------------------------------------------------------------------
+    def save(self, directory, dense: dict | None = None, robot_spec: str | None = None) -> dict:
+        """Write ``trajectory.npz`` (knots + dense samples) and ``trajectory.csv`` (dense) into ``directory``."""
+        d = Path(directory)
+        d.mkdir(parents=True, exist_ok=True)
+        dense = self.sample() if dense is None else dense
+        np.savez(
+            d / "trajectory.npz",
+            robot=np.array(robot_spec or self.robot.name),
+            feet=np.array(self.robot.feet),
+            t=self.t, q=self.q, v=self.v, tau=self.tau, contact=self.contact, phase=self.phase,
+            t_dense=dense["t"], q_dense=dense["q"], v_dense=dense["v"], a_dense=dense["a"],
+            tau_dense=dense["tau"], contact_dense=dense["contact"], forces_dense=dense["forces"],
+        )  # fmt: skip
+        r = self.robot
+        header = (
+            ["t"]
+            + [f"q_{n}" for n in ["x", "y", "z", "qx", "qy", "qz", "qw"] + r.joint_names]
+            + [f"v_{n}" for n in ["vx", "vy", "vz", "wx", "wy", "wz"] + r.joint_names]
+            + [f"tau_{n}" for n in r.joint_names]
+            + [f"contact_{f}" for f in r.feet]
+            + [f"f{a}_{f}" for f in r.feet for a in "xyz"]
+        )
+        table = np.column_stack(
+            [dense["t"], dense["q"], dense["v"], dense["tau"], dense["contact"].astype(float),
+             dense["forces"].reshape(len(dense["t"]), -1)]
+        )  # fmt: skip
+        np.savetxt(d / "trajectory.csv", table, delimiter=",", header=",".join(header), comments="", fmt="%.9g")
+        return dense
+
+
+def _base_world_velocity(q, v):
+    return pin.Quaternion(q[3:7]).normalized().toRotationMatrix() @ v[:3]
+
+
+def write_json(path, obj):
+    def default(o):
+        if isinstance(o, np.generic):
+            return o.item()
+        if isinstance(o, np.ndarray):
+            return o.tolist()
+        raise TypeError(type(o))
+
+    Path(path).write_text(json.dumps(obj, indent=2, default=default, allow_nan=True) + "\n")

@@ -1,0 +1,85 @@
+"""End to end: the shipped forward jump solves and its plan is physically consistent and executable."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pdircol.plan import plan
+from pdircol.task import load_task
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def jump(tmp_path_factory):
+    out = tmp_path_factory.mktemp("jump")
+    return plan(load_task(ROOT / "tasks" / "jump_forward.toml"), out=out, progress=False), out
+
+
+def test_jump_converges_and_is_constraint_consistent(jump):
+    res, out = jump
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["status"] == "Solve_Succeeded" and rep["converged"]
+    c = rep["checks"]
+    assert c["eta_max_nodes"] <= 1e-8 and c["eta_max_dense"] <= 1e-8
+    assert c["stance_foot_drift_max"] <= 1e-3
+    assert c["stance_foot_speed_max"] <= 5e-3
+    assert c["friction_cone_margin_min"] >= 0.0
+    assert c["penetration_max"] <= 1e-4 + 1e-9
+    assert c["torque_abs_max"] <= 120.0 + 1e-6
+    # a real jump: the flight lasts >= 0.1 s, every foot lands >= 0.2 m ahead, the body ends at rest on the goal
+    assert rep["phase_durations_s"][1] >= 0.1 - 1e-6
+    for d in rep["feet_displacement_m"].values():
+        assert d[0] >= 0.2 - 2e-3 and abs(d[1]) < 5e-3
+    assert rep["final_base"]["xyz"][0] >= 0.2 - 1e-6
+    assert abs(rep["final_base"]["rpy_deg"][2]) < 1e-3
+
+
+def test_jump_is_executable_by_the_constrained_dynamics(jump):
+    """Integrating Pinocchio's constrained dynamics with the plan's torques reaches every next knot."""
+    res, _ = jump
+    err = res.trajectory.rollout_errors(substeps=20)
+    assert err["position_m"] <= 5e-3
+    assert err["linear_velocity_m_s"] <= 0.05
+
+
+def test_trajectory_file_follows_the_interface(jump):
+    res, out = jump
+    z = np.load(out / "trajectory.npz")
+    r = res.robot
+    n = len(z["t"])
+    assert z["q"].shape == (n, r.nq) and z["v"].shape == (n, r.nv) and z["tau"].shape == (n, r.nu)
+    assert z["contact"].shape == (n, 4) and z["contact"].dtype == bool
+    np.testing.assert_allclose(np.linalg.norm(z["q"][:, 3:7], axis=1), 1.0, atol=1e-12)
+    # a switch: two knots with the same time, old contact set then new one
+    sw = np.flatnonzero(np.diff(z["t"]) == 0)
+    assert len(sw) == 2
+    for k in sw:
+        assert z["phase"][k + 1] == z["phase"][k] + 1
+        np.testing.assert_allclose(z["q"][k], z["q"][k + 1], atol=1e-9)
+    # 250 Hz dense samples; forces only on stance feet
+    assert np.allclose(np.diff(z["t_dense"])[:-1], 1 / 250)
+    f = z["forces_dense"]
+    assert np.all(f[~z["contact_dense"]] == 0) and np.all(f[z["contact_dense"]][:, 2] > 0)
+    assert (out / "trajectory.csv").read_text().startswith("t,q_x")
+
+
+def test_warm_start_from_own_solution_is_fast(jump, tmp_path):
+    res, out = jump
+    again = plan(res.task, out=tmp_path, warm=str(out / "trajectory.npz"), progress=False)
+    assert again.solve.converged
+    assert again.solve.iterations <= max(10, res.solve.iterations // 2)
+
+
+def test_cli_plan_prints_progress(tmp_path):
+    task = ROOT / "tasks" / "jump_forward.toml"
+    proc = subprocess.run(
+        [sys.executable, "-m", "pdircol.cli", "plan", str(task), "--out", str(tmp_path), "--max-iter", "5"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert "inf_pr" in proc.stderr and proc.stderr.count("\n") > 5
+    assert proc.returncode == 1 and (tmp_path / "report.json").is_file()

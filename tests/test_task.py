@@ -1,0 +1,85 @@
+"""Task validation and the CLI's handling of bad input: one line naming the field, exit code 2."""
+
+import subprocess
+import sys
+
+import pytest
+
+from pdircol.errors import TaskError
+from pdircol.task import distribute_knots, parse_task
+
+BASE = """
+name = "t"
+[robot]
+model = "hyq"
+feet = ["lf_foot", "rf_foot", "lh_foot", "rh_foot"]
+[phases]
+contacts = ["1111", "0000", "1111"]
+nodes = 12
+[goal]
+x = [0.2, inf]
+"""
+
+
+def run_cli(tmp_path, text, *extra):
+    path = tmp_path / "task.toml"
+    path.write_text(text)
+    return subprocess.run(
+        [sys.executable, "-m", "pdircol.cli", "plan", str(path), "--out", str(tmp_path / "out"), "-q", *extra],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
+def test_distribute_knots():
+    assert distribute_knots(26, 6) == [5, 6, 6, 6, 5, 5] or sum(distribute_knots(26, 6)) - 5 == 26
+    k = distribute_knots(20, 3)
+    assert sum(k) - 2 == 20 and min(k) >= 2
+
+
+@pytest.mark.parametrize(
+    ("text", "field"),
+    [
+        (BASE.replace("nodes = 12", "nodes = 12\n[[oops"), "task"),
+        (BASE.replace('"hyq"', '"no_such_robot"'), "robot.model"),
+        (BASE.replace('"rh_foot"', '"rh_toe"'), "robot.feet[3]"),
+        (BASE.replace('"0000"', '"000"'), "phases.contacts[1]"),
+        (BASE.replace("nodes = 12", "nodes = [4, 4]"), "phases.nodes"),
+        (BASE.replace("nodes = 12", "nodes = 3"), "phases.nodes"),
+        (BASE + "[limits]\ntotal_time = [10.0, 20.0]\n", "limits.total_time"),
+        (BASE.replace("x = [0.2, inf]", "x = [0.5, 0.2]"), "goal.x"),
+        (BASE.replace("x = [0.2, inf]", "speed = 3"), "goal.speed"),
+    ],
+)
+def test_bad_input_is_one_line_exit_2(tmp_path, text, field):
+    proc = run_cli(tmp_path, text)
+    assert proc.returncode == 2, proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, proc.stderr
+    assert field in lines[0] and "Traceback" not in proc.stderr
+
+
+def test_parse_task_fields():
+    import tomllib
+
+    t = parse_task(tomllib.loads(BASE))
+    assert t.n_phases == 3 and t.n_nodes == 12 and t.goal["x"] == (0.2, float("inf"))
+    assert t.contacts[1] == (False,) * 4
+    with pytest.raises(TaskError, match="phases.contacts"):
+        parse_task(tomllib.loads(BASE.replace('"0000", "1111"', '"1111", "1111"')))
+
+
+def test_solver_failure_exit_1_and_files_written(tmp_path):
+    proc = run_cli(tmp_path, BASE, "--max-iter", "3")
+    assert proc.returncode == 1, proc.stderr
+    import json
+
+    rep = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert rep["status"] == "Maximum_Iterations_Exceeded" and rep["converged"] is False
+    assert (tmp_path / "out" / "trajectory.npz").is_file()
+
+
+def test_help_lists_commands():
+    proc = subprocess.run([sys.executable, "-m", "pdircol.cli", "--help"], capture_output=True, text=True)
+    assert proc.returncode == 0 and "plan" in proc.stdout

@@ -1,0 +1,75 @@
+"""The NLP's sparse Jacobian against central finite differences on a small multi-phase problem."""
+
+import numpy as np
+
+from pdircol.plan import build
+from pdircol.solver import _Problem
+from pdircol.task import parse_task
+
+FEET = ["lf_foot", "rf_foot", "lh_foot", "rh_foot"]
+
+
+def small_task(**limits):
+    doc = {
+        "name": "small",
+        "robot": {"model": "hyq", "feet": FEET},
+        "phases": {"contacts": ["1111", "1001", "0000", "1111"], "nodes": 8},
+        "goal": {"x": [0.1, float("inf")], "yaw_deg": 5.0},
+        "limits": {"torque": 120.0, "impulse_bound": 5.0, "liftoff_force": 0.01, "swing_height": 0.02, **limits},
+        "cost": {"joint_velocity": 1e-3, "torque": 1e-5, "base_acceleration": 1e-4},
+    }
+    return parse_task(doc)
+
+
+def test_jacobian_and_gradient_match_finite_differences():
+    _, tr = build(small_task())
+    rng = np.random.default_rng(0)
+    free = tr.lb < tr.ub
+    y = tr.initial_guess() + 0.01 * rng.standard_normal(tr.n) * free
+    y[tr.K * tr.nw :] = 0.05
+    cb = _Problem(tr, y, progress=False)
+    z = y / cb.scale
+    J = np.zeros((cb.m, tr.n))
+    np.add.at(J, (cb.rows, cb.cols), cb.jacobian(z))
+    eps = 1e-6
+    fd = np.zeros_like(J)
+    for i in np.flatnonzero(free):
+        zp, zm = z.copy(), z.copy()
+        zp[i] += eps
+        zm[i] -= eps
+        fd[:, i] = (cb.constraints(zp) - cb.constraints(zm)) / (2 * eps)
+    names = np.array(cb.names)
+    assert {"defect", "impact", "guard", "friction_knot", "friction_mid", "liftoff_force", "stance_speed"} <= set(
+        cb.names
+    )
+    for name in set(cb.names):
+        rows = names == name
+        scale = max(1.0, np.abs(fd[rows][:, free]).max())
+        err = np.abs(J[rows][:, free] - fd[rows][:, free]).max()
+        # the smoothed cone sqrt(fx^2 + fy^2 + eps^2) has curvature 1/eps near f_xy = 0: FD error ~1e-6 there
+        tol = 1e-5 if name.startswith("friction") else 1e-6
+        assert err <= tol * scale, f"{name}: {err:.2e} (scale {scale:.1e})"
+    # nothing outside the declared sparsity structure
+    mask = np.zeros_like(J, dtype=bool)
+    mask[cb.rows, cb.cols] = True
+    assert np.abs(fd[:, free][~mask[:, free]]).max() < 1e-8
+    _, g = tr.objective(y, True)
+    gfd = np.array([(tr.objective(y + eps * e, False) - tr.objective(y - eps * e, False)) / (2 * eps)
+                    for e in np.eye(tr.n)[free]])  # fmt: skip
+    np.testing.assert_allclose(g[free], gfd, atol=1e-7)
+
+
+def test_layout_boundaries_and_bounds():
+    task = small_task()
+    robot, tr = build(task)
+    assert tr.K == sum(task.knots) and task.n_nodes == 8
+    assert tr.M == tr.K - task.n_phases
+    assert [b.landing for b in tr.boundaries] == [[], [], [0, 1, 2, 3]]
+    assert [b.lifting for b in tr.boundaries] == [[1, 2], [0, 3], []]
+    # start standing at rest, end at rest with joints standing and the goal's yaw
+    np.testing.assert_array_equal(tr.lb[tr.s_idx(0)], tr.ub[tr.s_idx(0)])
+    sf = tr.s_idx(tr.K - 1)
+    assert tr.lb[sf[0]] == 0.1 and np.isinf(tr.ub[sf[0]])
+    assert np.isclose(tr.lb[sf[5]], np.radians(5.0)) and np.isclose(tr.ub[sf[5]], np.radians(5.0))
+    np.testing.assert_array_equal(tr.lb[sf[6:]], robot.q_stand[7:])
+    assert np.all(tr.lb[tr.K * tr.nw :] == 0.005) and np.all(tr.ub[tr.K * tr.nw :] == 0.1)
