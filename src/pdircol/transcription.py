@@ -284,13 +284,12 @@ class Transcription:
                    defects=defects, pK=pK, JK=JK, velK=velK, WsK=WsK, WvK=WvK, impacts=impacts)  # fmt: skip
         if derivatives:
             I = np.eye(nx)
-            Z = np.zeros((M, nx, self.nu))
             FL = np.concatenate([AK[kl], BK[kl]], axis=2)
             FR = np.concatenate([AK[kr], BK[kr]], axis=2)
             dcl = np.concatenate([0.5 * I + dt[:, :, None] / 8 * AK[kl], dt[:, :, None] / 8 * BK[kl]], axis=2)
             dcr = np.concatenate([0.5 * I - dt[:, :, None] / 8 * AK[kr], -dt[:, :, None] / 8 * BK[kr]], axis=2)
             dcdt = (fK[kl] - fK[kr]) / 8
-            half_Bc = np.concatenate([Z[:, :, :0].reshape(M, nx, 0), np.zeros((M, nx, nx)), 0.5 * BC], axis=2)
+            half_Bc = np.concatenate([np.zeros((M, nx, nx)), 0.5 * BC], axis=2)  # d f_c / d u_l = B_c / 2
             dfc_l = AC @ dcl + half_Bc
             dfc_r = AC @ dcr + half_Bc
             dfc_dt = np.einsum("mij,mj->mi", AC, dcdt)
