@@ -31,6 +31,7 @@ class Task:
     friction: float = 0.4
     dt: tuple[float, float] = (0.005, 0.1)
     swing_dt: tuple[float, float] | None = None  # time-step bounds in phases with a foot in the air
+    switch_dt: tuple[float, float] | None = None  # bounds on the first/last step of such phases (lift-off, landing)
     total_time: tuple[float, float] = (0.01, INF)
     phase_duration: tuple[float, float] = (0.0, INF)
     flight_duration: tuple[float, float] = (0.0, INF)
@@ -180,8 +181,8 @@ def parse_task(doc: dict, path: str | None = None) -> Task:
 
     limits = _table(doc, "limits")
     lim_keys = (
-        "torque", "friction", "dt", "swing_dt", "total_time", "phase_duration", "flight_duration", "guard_tolerance",
-        "penetration_tolerance", "stance_drift", "stance_speed", "liftoff_force", "impulse_bound",
+        "torque", "friction", "dt", "swing_dt", "switch_dt", "total_time", "phase_duration", "flight_duration",
+        "guard_tolerance", "penetration_tolerance", "stance_drift", "stance_speed", "liftoff_force", "impulse_bound",
         "swing_height", "base_velocity",
     )  # fmt: skip
     _check_keys(limits, lim_keys, "limits")
@@ -193,13 +194,13 @@ def parse_task(doc: dict, path: str | None = None) -> Task:
         )
     if "friction" in limits:
         kw["friction"] = _num(limits["friction"], "limits.friction", True)
-    for k in ("dt", "swing_dt", "total_time", "phase_duration", "flight_duration"):
+    for k in ("dt", "swing_dt", "switch_dt", "total_time", "phase_duration", "flight_duration"):
         if k in limits:
             lo, hi = _interval(limits[k], f"limits.{k}", allow_scalar=False)
             if lo < 0:
                 raise TaskError(f"limits.{k}", "times must be non-negative")
             kw[k] = (lo, hi)
-    for k in ("dt", "swing_dt"):
+    for k in ("dt", "swing_dt", "switch_dt"):
         if k in kw and kw[k][0] <= 0:
             raise TaskError(f"limits.{k}", "the minimum time step must be positive, e.g. [0.005, 0.1]")
     for k in ("guard_tolerance", "penetration_tolerance", "stance_drift", "stance_speed", "base_velocity"):
@@ -212,7 +213,7 @@ def parse_task(doc: dict, path: str | None = None) -> Task:
         kw["swing_height"] = _num(limits["swing_height"], "limits.swing_height")
 
     cost = _table(doc, "cost")
-    _check_keys(cost, ("joint_velocity", "torque", "base_acceleration"), "cost")
+    _check_keys(cost, ("joint_velocity", "torque", "base_acceleration", "torque_rate"), "cost")
     cost = {k: _num(v, f"cost.{k}") for k, v in cost.items()}
     for k, v in cost.items():
         if v < 0:

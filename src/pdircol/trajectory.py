@@ -189,13 +189,15 @@ class Trajectory:
             prev = on
         return n
 
-    def rollout_errors(self, substeps: int = 20) -> dict:
+    def rollout_errors(self, substeps: int = 20, per_interval: bool = False) -> dict:
         """Executability: from each knot, integrate Pinocchio's constrained dynamics (RK4 on the manifold)
         with the plan's linearly interpolated torques to the next knot and compare.
 
         Returns the max position error (base and feet, m), linear velocity error (base and feet, world
-        frame, m/s) and joint velocity error (rad/s) over all intervals.
+        frame, m/s) and joint velocity error (rad/s) over all intervals; with ``per_interval`` also the
+        list ``intervals`` of ``(knot, position_m, linear_velocity_m_s, joint_velocity_rad_s)``.
         """
+        rows = []
         r = self.robot
         m = r.model
         pos_err = vel_err = joint_err = 0.0
@@ -231,8 +233,13 @@ class Trajectory:
             ve = np.linalg.norm(r.foot_velocities(q, v) - r.foot_velocities(qp, vp), axis=1).max()
             vb = np.linalg.norm(_base_world_velocity(q, v) - _base_world_velocity(qp, vp))
             vel_err = max(vel_err, float(ve), float(vb))
-            joint_err = max(joint_err, float(np.abs(v[6:] - vp[6:]).max()))
-        return {"position_m": pos_err, "linear_velocity_m_s": vel_err, "joint_velocity_rad_s": joint_err}
+            je = float(np.abs(v[6:] - vp[6:]).max())
+            joint_err = max(joint_err, je)
+            rows.append((k, max(float(pe), float(np.linalg.norm(q[:3] - qp[:3]))), max(float(ve), float(vb)), je))
+        out = {"position_m": pos_err, "linear_velocity_m_s": vel_err, "joint_velocity_rad_s": joint_err}
+        if per_interval:
+            out["intervals"] = rows
+        return out
 
     # files ------------------------------------------------------------------------------------------
     def save(self, directory, dense: dict | None = None, robot_spec: str | None = None) -> dict:

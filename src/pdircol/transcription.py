@@ -25,12 +25,13 @@ import numpy as np
 
 from .coordinates import from_pinocchio
 from .dynamics import FootKinematics, ImpactMap, PhaseDynamics
+from .guess import base_path, kinematic_guess, knot_times
 from .robot import Robot
 from .task import Task
 
 # Default cost weights are zero: the paper notes that "even no cost works", and with IPOPT's L-BFGS Hessian a
 # regularising cost multiplies the iterations (measured: jump 53 -> >400 with 1e-3 |v|^2 + 1e-5 |tau|^2).
-DEFAULT_COST = {"joint_velocity": 0.0, "torque": 0.0, "base_acceleration": 0.0}
+DEFAULT_COST = {"joint_velocity": 0.0, "torque": 0.0, "base_acceleration": 0.0, "torque_rate": 0.0}
 CONE_EPS = 1e-3  # smoothing of |f_xy| in the friction cone (N): sqrt(fx^2 + fy^2 + eps^2) - mu fz <= 0
 
 
@@ -151,6 +152,12 @@ class Transcription:
                 if not all(t.contacts[p]):
                     dt_lo[iv] = max(t.dt[0], t.swing_dt[0])
                     dt_hi[iv] = min(t.dt[1], t.swing_dt[1])
+        if t.switch_dt is not None:  # the legs' acceleration jumps at lift-off and landing: resolve it finely
+            for p, iv in enumerate(self.phase_intervals):
+                if not all(t.contacts[p]) and len(iv):
+                    for i in {iv[0], iv[-1]}:
+                        dt_lo[i] = max(dt_lo[i], t.switch_dt[0])
+                        dt_hi[i] = min(dt_hi[i], t.switch_dt[1])
         lb = np.concatenate([lb, dt_lo])
         ub = np.concatenate([ub, dt_hi])
         # start: at rest, standing
@@ -172,22 +179,16 @@ class Transcription:
         self.goal_target = self._goal_target()
 
     def _goal_target(self):
-        """A point inside the goal set used by the initial guess."""
+        """The point of the goal set nearest to standing (the initial guess moves the base there)."""
         sf = self.s_idx(self.K - 1)
-        target = self.s_stand.copy()
-        for i in range(6):
-            lo, hi = self.lb[sf[i]], self.ub[sf[i]]
-            if np.isfinite(lo) and np.isfinite(hi):
-                target[i] = 0.5 * (lo + hi)
-            elif np.isfinite(lo):
-                target[i] = max(lo, target[i])
-            elif np.isfinite(hi):
-                target[i] = min(hi, target[i])
-        return target
+        return np.clip(self.s_stand, self.lb[sf], self.ub[sf])
 
     # initial guess ----------------------------------------------------------------------------------
-    def initial_guess(self) -> np.ndarray:
-        """Base pose interpolated from standing to the goal, joints standing, torques holding the robot."""
+    def initial_guess(self, kind: str = "kinematic") -> np.ndarray:
+        """Default start (:mod:`pdircol.guess`): feet on footholds, joints by IK, quasi-static torques.
+
+        ``kind="simple"`` is the older guess (base interpolated, joints standing), kept for comparison.
+        """
         t = self.task
         dt = float(t.guess.get("dt", 0.05))
         dts = np.clip(np.full(self.M, dt), self.lb[self.K * self.nw :], self.ub[self.K * self.nw :])
@@ -195,23 +196,17 @@ class Transcription:
             lo = max(t.phase_duration[0], t.flight_duration[0] if not any(t.contacts[p]) else 0.0)
             if len(iv) and dts[iv].sum() < lo:
                 dts[iv] = np.minimum(lo / len(iv) * 1.05, self.ub[self.K * self.nw + iv])
-        times = np.concatenate([[0.0], np.cumsum(dts)])
-        # knot times (boundary knots share time)
-        kt = np.zeros(self.K)
-        for i, (k, _) in enumerate(self.intervals):
-            kt[k + 1] = times[i + 1]
-        for b in self.boundaries:
-            kt[b.k_plus] = kt[b.k_minus]
-        T = kt[-1]
+        if kind == "kinematic":
+            return np.clip(kinematic_guess(self, dts), self.lb, self.ub)
+        kt = knot_times(self, dts)
+        base = base_path(self, kt)
         tau0 = self.robot.standing_torque()
         tau0 = np.clip(tau0, -0.95 * self.robot.tau_limit, 0.95 * self.robot.tau_limit)
         y = np.zeros(self.n)
         S, V, U, DT = self.split(y)
-        for k in range(self.K):
-            a = kt[k] / T
-            sm = a * a * (3 - 2 * a)  # smooth step: zero velocity at both ends
-            S[k] = self.s_stand + sm * (self.goal_target - self.s_stand)
-            U[k] = tau0
+        S[:] = self.s_stand
+        S[:, :6] = base
+        U[:] = tau0
         DT[:] = dts
         y = np.concatenate([np.concatenate([S, V, U], axis=1).ravel(), DT])
         return np.clip(y, self.lb, self.ub)
@@ -447,12 +442,18 @@ class Transcription:
         ab = ev["fK"][:, self.nv : self.nv + 6]
         J = c["joint_velocity"] * np.sum(V[:, 6:] ** 2) + c["torque"] * np.sum(U**2)
         J += c["base_acceleration"] * np.sum(ab**2)
+        dU = np.diff(U, axis=0) / self.robot.tau_limit  # torque change between knots, relative to the limit
+        J += c["torque_rate"] * np.sum(dU**2)
         if not derivatives:
             return J
         grad = np.zeros(self.n)
         G = grad[: self.K * self.nw].reshape(self.K, self.nw)
         G[:, self.nv + 6 : self.nx] = 2 * c["joint_velocity"] * V[:, 6:]
         G[:, self.nx :] = 2 * c["torque"] * U
+        if c["torque_rate"] > 0:
+            gd = 2 * c["torque_rate"] * dU / self.robot.tau_limit
+            G[1:, self.nx :] += gd
+            G[:-1, self.nx :] -= gd
         if c["base_acceleration"] > 0:
             F = np.concatenate([ev["AK"], ev["BK"]], axis=2)[:, self.nv : self.nv + 6]
             G += 2 * c["base_acceleration"] * np.einsum("ki,kij->kj", ab, F)
