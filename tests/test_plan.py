@@ -9,15 +9,13 @@ import numpy as np
 import pytest
 
 from pdircol.plan import plan
-from pdircol.task import load_task
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
-def jump(tmp_path_factory):
-    out = tmp_path_factory.mktemp("jump")
-    return plan(load_task(ROOT / "tasks" / "jump_forward.toml"), out=out, progress=False), out
+def jump(jump_plan):
+    return jump_plan
 
 
 def test_jump_converges_and_is_constraint_consistent(jump):

@@ -1,4 +1,4 @@
-"""Command line: ``pdircol plan TASK.toml --out DIR``.
+"""Command line: ``pdircol plan TASK.toml --out DIR`` and ``pdircol track DIR``.
 
 Exit codes: 0 success, 1 the solver did not converge (report and best iterate still written),
 2 bad input (one line on stderr naming the field), 3 an unexpected internal error.
@@ -42,7 +42,35 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument("--tol", type=float, help="IPOPT tolerance (overrides solver.tol)")
     pl.add_argument("--max-iter", type=int, help="IPOPT iteration limit (overrides solver.max_iter)")
     pl.add_argument("--ipopt", action="append", default=[], metavar="KEY=VALUE", help="any IPOPT option, repeatable")
+
+    tr = sub.add_parser(
+        "track",
+        help="execute DIR/trajectory.npz in MuJoCo under the whole-body controller; write DIR/track.json + .png",
+        description="Simulate the plan in MuJoCo (model built from the robot's URDF) under the whole-body "
+        "feedback-linearization controller (250 Hz, paper eq. 28-30) over a joint PD (1 kHz), then hold the "
+        "final posture. Writes DIR/track.json (fell, base errors, foot slip, max torque, real-time factor, "
+        "options), DIR/track.npz (the 250 Hz log) and DIR/track.png (plan vs executed base, torque split).",
+        epilog=TRACK_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    tr.add_argument("dir", help="a plan directory (with trajectory.npz), e.g. runs/trot")
+    tr.add_argument("--mass-scale", type=float, default=1.0, help="scale every mass and inertia in the simulator")
+    tr.add_argument("--friction", type=float, default=1.0, help="simulator friction coefficient (default 1.0)")
+    tr.add_argument("--push", metavar="F:AXIS:MS", help="push the base with F newtons along x|y|z for MS ms, "
+                    "starting at the middle of the motion, e.g. 60:x:40")  # fmt: skip
+    tr.add_argument("--noise", type=float, default=0.0, metavar="SIGMA",
+                    help="state-estimate noise: base pose std SIGMA (m, rad), base velocity std 10*SIGMA")  # fmt: skip
+    tr.add_argument("--no-feedback", action="store_true", help="feed-forward + joint PD only (the baseline)")
+    tr.add_argument("--hold", type=float, default=1.0, help="seconds of holding the final posture (default 1)")
+    tr.add_argument("--seed", type=int, default=0, help="seed of the noise")
+    tr.add_argument("--no-plot", action="store_true", help="skip track.png")
+    tr.add_argument("--quiet", "-q", action="store_true", help="no progress output")
     return p
+
+
+TRACK_EPILOG = """exit codes: 0 tracked without falling, 1 the robot fell (track.json is still written),
+2 bad input (no plan in DIR, malformed option), 3 internal error.
+"""
 
 
 def _ipopt_value(text: str):
@@ -88,6 +116,29 @@ def _cmd_plan(args) -> int:
     return 0 if rep["converged"] else 1
 
 
+def _cmd_track(args) -> int:
+    from .simulation import Push, TrackOptions
+    from .track import track
+
+    for name in ("mass_scale", "friction"):
+        if getattr(args, name) <= 0:
+            raise PdircolError(f"--{name.replace('_', '-')}: must be > 0")
+    if args.noise < 0 or args.hold < 0:
+        raise PdircolError("--noise and --hold must be >= 0")
+    opts = TrackOptions(
+        mass_scale=args.mass_scale, friction=args.friction, push=Push.parse(args.push) if args.push else None,
+        noise=args.noise, feedback=not args.no_feedback, seed=args.seed, hold=args.hold,
+    )  # fmt: skip
+    m = track(args.dir, opts, progress=not args.quiet, plot=not args.no_plot)
+    print(
+        f"{'FELL' if m['fell'] else 'tracked'}: base error final {m['base_pos_err_final_m'] * 100:.1f} cm / "
+        f"{m['base_rot_err_final_deg']:.1f} deg (max {m['base_pos_err_max_m'] * 100:.1f} cm / "
+        f"{m['base_rot_err_max_deg']:.1f} deg), foot slip {m['foot_slip_max_m'] * 1000:.1f} mm, "
+        f"max |tau| {m['tau_abs_max']:.0f} Nm, real-time factor {m['realtime_factor']:.1f} -> {args.dir}/track.json"
+    )
+    return 1 if m["fell"] else 0
+
+
 def _input_error(field, msg):
     from .errors import TaskError
 
@@ -103,6 +154,8 @@ def main(argv=None) -> int:
     try:
         if args.command == "plan":
             return _cmd_plan(args)
+        if args.command == "track":
+            return _cmd_track(args)
     except PdircolError as exc:
         print(f"pdircol: error: {exc}", file=sys.stderr)
         return exc.exit_code

@@ -251,6 +251,7 @@ class Trajectory:
             d / "trajectory.npz",
             robot=np.array(robot_spec or self.robot.name),
             feet=np.array(self.robot.feet),
+            tau_limit=self.robot.tau_limit,
             t=self.t, q=self.q, v=self.v, tau=self.tau, contact=self.contact, phase=self.phase,
             t_dense=dense["t"], q_dense=dense["q"], v_dense=dense["v"], a_dense=dense["a"],
             tau_dense=dense["tau"], contact_dense=dense["contact"], forces_dense=dense["forces"],

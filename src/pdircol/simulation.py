@@ -1,0 +1,237 @@
+"""Execute a plan in MuJoCo under the whole-body controller, and measure how well it is tracked.
+
+The simulator shares no dynamics code with the planner: MuJoCo's soft contacts, its own integrator, and a
+model built from the same URDF (:mod:`pdircol.simulation_model`). The plan is run from its initial state and
+the final posture is then held for ``hold`` seconds. Physics and the joint PD run at 1 kHz, the
+feedback-linearization loop at 250 Hz (paper Fig. 2).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+
+import mujoco
+import numpy as np
+import pinocchio as pin
+
+from .controller import CONTROL_RATE_HZ, PD_RATE_HZ, Gains, PlanReference, WholeBodyController
+from .errors import PdircolError
+from .robot import Robot
+from .simulation_model import build_sim_model
+
+AXES = {"x": 0, "y": 1, "z": 2}
+
+
+@dataclass
+class Push:
+    """A force on the base, ``force`` N along ``axis``, for ``duration_ms``, starting at ``start`` s."""
+
+    force: float
+    axis: str
+    duration_ms: float
+    start: float | None = None  # default: the middle of the motion
+
+    @classmethod
+    def parse(cls, text: str) -> Push:
+        """``"F:axis:ms"``, e.g. ``"60:x:40"``."""
+        try:
+            f, axis, ms = text.split(":")
+            push = cls(float(f), axis.strip().lower(), float(ms))
+        except ValueError:
+            raise PdircolError(f"--push: expected FORCE:AXIS:MS (e.g. 60:x:40), got '{text}'") from None
+        if push.axis not in AXES or push.duration_ms <= 0:
+            raise PdircolError(f"--push: axis must be x, y or z and the duration > 0 ms, got '{text}'")
+        return push
+
+
+@dataclass
+class TrackOptions:
+    mass_scale: float = 1.0  # every body's mass and inertia in the simulator (the controller keeps nominal)
+    friction: float = 1.0  # simulator friction coefficient (the plan's cones use the task's, 0.4 for HyQ)
+    push: Push | None = None
+    noise: float = 0.0  # std of the base-pose estimate (m, rad); base-velocity estimate gets 10x (m/s, rad/s)
+    feedback: bool = True  # False: feed-forward + joint PD only (the baseline)
+    seed: int = 0
+    hold: float = 1.0  # s of holding the final posture after the plan
+    gains: Gains = field(default_factory=Gains)
+
+
+@dataclass
+class TrackLog:
+    t: np.ndarray  # (T,) 250 Hz samples
+    q: np.ndarray  # (T, nq) executed (true) state
+    v: np.ndarray
+    q_ref: np.ndarray
+    tau_ff: np.ndarray  # (T, nu) u*
+    tau_fb: np.ndarray  # (T, nu) phi (eq. 30)
+    tau_pd: np.ndarray  # (T, nu) joint PD
+    feet: np.ndarray  # (T, nfeet, 3) foot-frame positions
+    planned_contact: np.ndarray  # (T, nfeet)
+    sim_contact: np.ndarray  # (T, nfeet) foot geom touching the floor
+    slide: np.ndarray  # (T, nfeet, 2) sliding of the foot's material contact point since its stance began (m)
+
+
+def _tilt_deg(q) -> float:
+    R = pin.Quaternion(q[3:7]).normalized().toRotationMatrix()
+    return float(np.degrees(np.arccos(np.clip(R[2, 2], -1.0, 1.0))))
+
+
+def _rot_err_deg(q, q_ref) -> float:
+    R = pin.Quaternion(q[3:7]).normalized().toRotationMatrix()
+    R_ref = pin.Quaternion(q_ref[3:7]).normalized().toRotationMatrix()
+    return float(np.degrees(np.linalg.norm(pin.log3(R_ref.T @ R))))
+
+
+def simulate(robot: Robot, ref: PlanReference, opts: TrackOptions, tau_limit=None, progress: bool = True):
+    """Run the plan in MuJoCo; returns ``(TrackLog, metrics dict)``."""
+    sim = build_sim_model(robot, friction=opts.friction, timestep=1.0 / PD_RATE_HZ, mass_scale=opts.mass_scale)
+    model = sim.model
+    if tau_limit is not None:
+        lim = np.broadcast_to(np.asarray(tau_limit, dtype=float), (robot.nu,))
+        model.actuator_ctrlrange[sim.act_of_joint] = np.stack([-lim, lim], axis=1)
+    data = mujoco.MjData(model)
+    ctrl = WholeBodyController(robot, ref, opts.gains, feedback=opts.feedback)
+    rng = np.random.default_rng(opts.seed)
+    q0, v0, _, _ = ref.at(0.0)
+    sim.set_state(data, q0, np.zeros(robot.nv))
+    T = ref.duration + opts.hold
+    n_steps = int(round(T * PD_RATE_HZ))
+    every = int(round(PD_RATE_HZ / CONTROL_RATE_HZ))
+    root = int(model.jnt_bodyid[np.flatnonzero(model.jnt_type == mujoco.mjtJoint.mjJNT_FREE)[0]])
+    push = opts.push
+    if push is not None:
+        t_push = ref.duration / 2 if push.start is None else push.start
+        push_window = (t_push, t_push + push.duration_ms / 1000.0)
+    rows = {k: [] for k in ("t", "q", "v", "q_ref", "tau_ff", "tau_fb", "tau_pd", "feet", "pc", "sc", "slide")}
+    slide = np.zeros((robot.nfeet, 2))
+    touching = np.zeros(robot.nfeet, dtype=bool)
+    contact = ref.at(0.0)[3]
+    vel6 = np.zeros(6)
+    h = 1.0 / PD_RATE_HZ
+    u = phi = np.zeros(robot.nu)
+    z_stand = robot.q_stand[2]
+    fell = False
+    foot_geom_ids = np.array(sim.foot_geoms)
+    wall0 = time.perf_counter()
+    next_report = 0.0
+    for step in range(n_steps):
+        t = step / PD_RATE_HZ
+        q, v = sim.get_state(data)
+        if opts.noise > 0:  # a state estimator's error on the base (the joints are encoders)
+            qm, vm = q.copy(), v.copy()
+            qm[:3] += rng.normal(0, opts.noise, 3)
+            dR = pin.exp3(rng.normal(0, opts.noise, 3))
+            qm[3:7] = pin.Quaternion(pin.Quaternion(q[3:7]).toRotationMatrix() @ dR).coeffs()
+            vm[:6] += rng.normal(0, 10 * opts.noise, 6)
+        else:
+            qm, vm = q, v
+        ref_t = ref.at(t)
+        if step % every == 0:
+            u, phi = ctrl.high_rate(t, qm, vm, ref_t)
+        pd = ctrl.joint_pd(t, qm, vm, ref_t)
+        tau = u + phi + pd
+        sim.apply_torque(data, tau)
+        data.xfrc_applied[:] = 0.0
+        if push is not None and push_window[0] <= t < push_window[1]:
+            data.xfrc_applied[root, AXES[push.axis]] = push.force
+        # Sliding at the contact: velocity of the foot's material point at the bottom of the sphere
+        # (v_centre + w x (-r e_z)), integrated while the foot is planned in stance and touching. The sphere
+        # may roll (its centre, the planner's contact point, then moves without any sliding).
+        pair = np.concatenate([data.contact.geom1[: data.ncon], data.contact.geom2[: data.ncon]])
+        touching[:] = np.isin(foot_geom_ids, pair)
+        contact = ref_t[3]
+        for j, gid in enumerate(sim.foot_geoms):
+            if touching[j] and contact[j]:
+                mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_GEOM, gid, vel6, 0)
+                rad = sim.foot_radius[j]  # w x (0, 0, -r) = (-r w_y, r w_x, 0)
+                slide[j, 0] += h * (vel6[3] - rad * vel6[1])
+                slide[j, 1] += h * (vel6[4] + rad * vel6[0])
+            else:
+                slide[j] = 0.0
+        if step % every == 0:
+            q_ref = ref_t[0]
+            rows["slide"].append(slide.copy())
+            rows["t"].append(t)
+            rows["q"].append(q)
+            rows["v"].append(v)
+            rows["q_ref"].append(q_ref)
+            rows["tau_ff"].append(u)
+            rows["tau_fb"].append(phi)
+            rows["tau_pd"].append(pd)
+            rows["feet"].append(robot.foot_positions(q))
+            rows["pc"].append(contact)
+            rows["sc"].append(touching.copy())
+            if q[2] < 0.5 * z_stand or _tilt_deg(q) > 45.0:
+                fell = True
+        mujoco.mj_step(model, data)
+        if not np.all(np.isfinite(data.qpos)):
+            fell = True
+            break
+        if progress and t >= next_report:
+            rtf = t / max(time.perf_counter() - wall0, 1e-9)
+            print(f"simulated {t:5.2f} / {T:.2f} s  (real-time factor {rtf:5.1f})", file=sys.stderr, flush=True)
+            next_report += 0.5
+        if fell:
+            break
+    wall = time.perf_counter() - wall0
+    log = TrackLog(
+        t=np.array(rows["t"]), q=np.array(rows["q"]), v=np.array(rows["v"]), q_ref=np.array(rows["q_ref"]),
+        tau_ff=np.array(rows["tau_ff"]), tau_fb=np.array(rows["tau_fb"]), tau_pd=np.array(rows["tau_pd"]),
+        feet=np.array(rows["feet"]), planned_contact=np.array(rows["pc"]), sim_contact=np.array(rows["sc"]),
+        slide=np.array(rows["slide"]),
+    )  # fmt: skip
+    sim_time = log.t[-1] + 1.0 / CONTROL_RATE_HZ if len(log.t) else 0.0
+    metrics = track_metrics(log, fell)
+    metrics["realtime_factor"] = float(sim_time / max(wall, 1e-9))
+    metrics["wall_time_s"] = wall
+    metrics["simulated_time_s"] = float(sim_time)
+    opts_dict = asdict(opts)
+    metrics["options"] = opts_dict
+    return log, metrics
+
+
+def foot_slip(log: TrackLog) -> float:
+    """Max horizontal sliding of a stance foot's contact point within one stance (m)."""
+    return float(np.linalg.norm(log.slide, axis=2).max()) if len(log.t) else 0.0
+
+
+def foot_roll(log: TrackLog) -> float:
+    """Max horizontal displacement of a foot *frame* while planned in stance and touching the floor (m):
+    sliding plus rolling of the foot sphere (the planner keeps this point fixed)."""
+    worst = 0.0
+    for j in range(log.feet.shape[1]):
+        anchor = None
+        for i in range(len(log.t)):
+            on = log.planned_contact[i, j] and log.sim_contact[i, j]
+            if not on:
+                anchor = None
+                continue
+            if anchor is None:
+                anchor = log.feet[i, j, :2].copy()
+            worst = max(worst, float(np.linalg.norm(log.feet[i, j, :2] - anchor)))
+    return worst
+
+
+def track_metrics(log: TrackLog, fell: bool) -> dict:
+    """The numbers of ``track.json``."""
+    pos_err = np.linalg.norm(log.q[:, :3] - log.q_ref[:, :3], axis=1)
+    rot_err = np.array([_rot_err_deg(q, qr) for q, qr in zip(log.q, log.q_ref, strict=True)])
+    tau = log.tau_ff + log.tau_fb + log.tau_pd
+    return {
+        "fell": bool(fell),
+        "base_pos_err_final_m": float(pos_err[-1]),
+        "base_pos_err_max_m": float(pos_err.max()),
+        "base_rot_err_final_deg": float(rot_err[-1]),
+        "base_rot_err_max_deg": float(rot_err.max()),
+        "foot_slip_max_m": foot_slip(log),
+        "foot_frame_motion_max_m": foot_roll(log),
+        "tau_abs_max": float(np.abs(tau).max()),
+        "tau_feedback_abs_max": float(np.abs(log.tau_fb).max()),
+        "tau_pd_abs_max": float(np.abs(log.tau_pd).max()),
+    }
+
+
+def save_log(path, log: TrackLog):
+    np.savez(path, **asdict(log))
