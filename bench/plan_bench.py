@@ -1,6 +1,7 @@
 """Benchmark the planner on the shipped tasks: build and solve time, iterations, problem size, eta.
 
-python bench/plan_bench.py                 # all tasks/*.toml
+python bench/plan_bench.py                 # the planner issue's tasks: jump_forward and trot
+python bench/plan_bench.py tasks/*.toml    # every shipped task
 python bench/plan_bench.py tasks/trot.toml --json bench/results.json --repeat 3
 """
 
@@ -20,11 +21,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("tasks", nargs="*", help="task files (default: tasks/*.toml)")
+    ap.add_argument("tasks", nargs="*", help="task files (default: tasks/jump_forward.toml tasks/trot.toml)")
     ap.add_argument("--json", help="write the rows as JSON to this file")
     ap.add_argument("--repeat", type=int, default=1, help="solves per task; the table shows the fastest")
     args = ap.parse_args()
-    paths = [Path(p) for p in args.tasks] or sorted((ROOT / "tasks").glob("*.toml"))
+    paths = [Path(p) for p in args.tasks] or [ROOT / "tasks" / "jump_forward.toml", ROOT / "tasks" / "trot.toml"]
     rows = []
     cols = ["task", "nodes", "phases", "variables", "constraints", "build_s", "solve_s", "iterations",
             "ms_per_iter", "eval_share", "max_eta", "converged"]  # fmt: skip

@@ -5,9 +5,12 @@ For one contact set, ``f(x, u) = [K(s) v, qdd(s, v, tau)]`` (paper eq. 1, 13, 15
 unique constraint-consistent acceleration and forces of the stance set: the projected dynamics eq. 13 and
 the KKT system of Pinocchio's ``constraintDynamics`` give the same answer on the constraint manifold
 (:mod:`pdircol.projected` is the explicit reference, and the tests compare the two to 1e-9). Pinocchio's
-version comes with analytical derivatives (``computeConstraintDynamicsDerivatives``) at about 45 us per call for
+version comes with analytical derivatives (``computeConstraintDynamicsDerivatives``) at about 25 us per call for
 HyQ, which is what makes the NLP fast; the impact map eq. 22 likewise uses ``impulseDynamics`` and
 ``computeImpulseDynamicsDerivatives``.
+
+The Python side is batched: per point only the Pinocchio calls and copies of their results; the change of
+coordinates (quaternions, ``Kinv``) is applied to all points at once.
 """
 
 from __future__ import annotations
@@ -17,13 +20,17 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from .coordinates import base_rates, to_pinocchio
+from .coordinates import base_rates, to_pinocchio_batch
 from .robot import Robot
 
 
 @dataclass
 class DynamicsBatch:
-    """``f`` and its derivatives at ``n`` points (shapes with ``nx = 2 nv``, ``k`` = stance constraints)."""
+    """``f`` and its derivatives at ``n`` points (shapes with ``nx = 2 nv``, ``k`` = stance constraints).
+
+    With derivatives, ``F = [A B]`` and ``L = [Lx Lu]`` hold them side by side (``A``, ``B``, ``Lx``, ``Lu`` are
+    views of these).
+    """
 
     f: np.ndarray  # (n, nx)
     lam: np.ndarray  # (n, k)  world-aligned contact forces, 3 per stance foot
@@ -31,6 +38,8 @@ class DynamicsBatch:
     B: np.ndarray | None = None  # (n, nx, nu)  df/du
     Lx: np.ndarray | None = None  # (n, k, nx)  dlambda/dx
     Lu: np.ndarray | None = None  # (n, k, nu)  dlambda/du
+    F: np.ndarray | None = None  # (n, nx, nx + nu)  [A B]
+    L: np.ndarray | None = None  # (n, k, nx + nu)  [Lx Lu]
 
 
 class PhaseDynamics:
@@ -41,63 +50,81 @@ class PhaseDynamics:
         self.mask = tuple(bool(b) for b in mask)
         self.cs = robot.contact_set(self.mask)
         self.k = self.cs.k
-        self.tau_full = np.zeros(robot.nv)
 
-    def _point(self, q, v, tau, derivatives):
-        r, cs = self.robot, self.cs
-        self.tau_full[6:] = tau
-        if self.k == 0:
-            a = pin.aba(r.model, cs.data, q, v, self.tau_full)
-            if not derivatives:
-                return a.copy(), np.zeros(0), None
-            pin.computeABADerivatives(r.model, cs.data, q, v, self.tau_full)
-            minv = cs.data.Minv
-            minv = np.triu(minv) + np.triu(minv, 1).T
-            return a.copy(), np.zeros(0), (cs.data.ddq_dq, cs.data.ddq_dv, minv, None, None, None)
-        a = pin.constraintDynamics(r.model, cs.data, q, v, self.tau_full, cs.models, cs.datas, r.prox)
-        lam = cs.data.lambda_c.copy()
-        if not derivatives:
-            return a.copy(), lam, None
-        der = pin.computeConstraintDynamicsDerivatives(r.model, cs.data, cs.models, cs.datas, r.prox)
-        return a.copy(), lam, der
+    def evaluate(self, S: np.ndarray, V: np.ndarray, U: np.ndarray, derivatives: bool = True, base=None, q=None,
+                 F=None, L=None) -> DynamicsBatch:  # fmt: skip
+        """``S, V (n, nv)``, ``U (n, nu)`` -> :class:`DynamicsBatch`.
 
-    def evaluate(self, S: np.ndarray, V: np.ndarray, U: np.ndarray, derivatives: bool = True) -> DynamicsBatch:
-        """``S, V (n, nv)``, ``U (n, nu)`` -> :class:`DynamicsBatch`."""
+        If the caller has them already: ``base = base_rates(S[:, 3:6], V[:, :6])``, ``q = to_pinocchio_batch(S)``.
+        ``F (n, nx, nx + nu)``, ``L (n, k, nx + nu)``: optional arrays for the derivatives (e.g. views of larger
+        ones).
+        """
         n, nv = S.shape
-        nu = nv - 6
-        rate, d_rate, K, Kinv = base_rates(S[:, 3:6], V[:, :6])
+        r, cs, k = self.robot, self.cs, self.k
+        base = base_rates(S[:, 3:6], V[:, :6]) if base is None else base
+        Q = to_pinocchio_batch(S) if q is None else q
+        tau = np.zeros((n, nv))
+        tau[:, 6:] = U
         f = np.empty((n, 2 * nv))
-        f[:, :6] = rate
+        f[:, :6] = base[0]
         f[:, 6:nv] = V[:, 6:]
-        lam = np.empty((n, self.k))
+        acc = f[:, nv:]
+        lam = np.empty((n, k))
+        batch = DynamicsBatch(f, lam)
         if derivatives:
-            A = np.zeros((n, 2 * nv, 2 * nv))
-            B = np.zeros((n, 2 * nv, nu))
-            Lx = np.zeros((n, self.k, 2 * nv))
-            Lu = np.zeros((n, self.k, nu))
-            A[:, :6, 3:6] = d_rate
-            A[:, :6, nv : nv + 6] = K
-            A[:, 6:nv, nv + 6 :] = np.eye(nu)
+            self._allocate_derivatives(batch, base, F, L)
+        # One Pinocchio workspace for all points. Per-point workspaces, to differentiate later without repeating
+        # the forward dynamics, were measured no faster: the ~12 us a point saved are lost to cache misses on the
+        # ~0.5 MB of Pinocchio data per point.
+        data, datas = cs.data, cs.datas
         for i in range(n):
-            q = to_pinocchio(S[i])
-            a, lam[i], der = self._point(q, V[i], U[i], derivatives)
-            f[i, nv:] = a
+            if k:
+                acc[i] = pin.constraintDynamics(r.model, data, Q[i], V[i], tau[i], cs.models, datas, r.prox)
+                lam[i] = data.lambda_c
+            else:
+                acc[i] = pin.aba(r.model, data, Q[i], V[i], tau[i])
             if derivatives:
-                da_dq, da_dv, da_dtau = der[0], der[1], der[2]
-                # Pinocchio differentiates w.r.t. its tangent space; d tangent / d s = diag(Kinv, I).
-                A[i, nv:, :6] = da_dq[:, :6] @ Kinv[i]
-                A[i, nv:, 6:nv] = da_dq[:, 6:]
-                A[i, nv:, nv:] = da_dv
-                B[i, nv:] = da_dtau[:, 6:]
-                if self.k:
-                    dl_dq, dl_dv, dl_dtau = der[3], der[4], der[5]
-                    Lx[i, :, :6] = dl_dq[:, :6] @ Kinv[i]
-                    Lx[i, :, 6:nv] = dl_dq[:, 6:]
-                    Lx[i, :, nv:] = dl_dv
-                    Lu[i] = dl_dtau[:, 6:]
-        if not derivatives:
-            return DynamicsBatch(f, lam)
-        return DynamicsBatch(f, lam, A, B, Lx, Lu)
+                self._point_derivatives(batch, i, Q[i], V[i], tau[i])
+        if derivatives:
+            # Pinocchio differentiates w.r.t. its tangent space; d tangent / d s = diag(Kinv, I).
+            Kinv = base[3]
+            batch.F[:, nv:, :6] = batch.F[:, nv:, :6] @ Kinv
+            if k:
+                batch.L[:, :, :6] = batch.L[:, :, :6] @ Kinv
+        return batch
+
+    def _allocate_derivatives(self, batch, base, F=None, L=None):
+        """Derivative arrays with the rows that do not need Pinocchio: d(K v)/ds, K, d qdot_j / d v_j (the
+        acceleration and force rows are all overwritten per point)."""
+        n, nx = batch.f.shape
+        nv, nu = nx // 2, nx // 2 - 6
+        _, d_rate, K, _ = base
+        F = np.empty((n, nx, nx + nu)) if F is None else F
+        L = np.empty((n, self.k, nx + nu)) if L is None else L
+        F[:, :nv] = 0.0
+        F[:, :6, 3:6] = d_rate
+        F[:, :6, nv : nv + 6] = K
+        F[:, 6:nv, nv + 6 : nx] = np.eye(nu)
+        batch.F, batch.L = F, L
+        batch.A, batch.B = F[:, :, :nx], F[:, :, nx:]
+        batch.Lx, batch.Lu = L[:, :, :nx], L[:, :, nx:]
+
+    def _point_derivatives(self, batch, i, q, v, tau):
+        """Pinocchio's derivatives at point ``i`` (just evaluated), in its tangent coordinates."""
+        r, cs = self.robot, self.cs
+        nv, nx = r.nv, 2 * r.nv
+        Fi = batch.F[i, nv:]  # rows of the acceleration
+        if self.k:
+            der = pin.computeConstraintDynamicsDerivatives(r.model, cs.data, cs.models, cs.datas, r.prox)
+            Fi[:, :nv], Fi[:, nv:nx], Fi[:, nx:] = der[0], der[1], der[2][:, 6:]
+            Li = batch.L[i]
+            Li[:, :nv], Li[:, nv:nx], Li[:, nx:] = der[3], der[4], der[5][:, 6:]
+        else:
+            data = cs.data
+            pin.computeABADerivatives(r.model, data, q, v, tau)
+            Fi[:, :nv], Fi[:, nv:nx] = data.ddq_dq, data.ddq_dv
+            minv = data.Minv  # upper triangle only
+            Fi[:, nx:] = (np.triu(minv) + np.triu(minv, 1).T)[:, 6:]
 
 
 class ImpactMap:
@@ -107,26 +134,40 @@ class ImpactMap:
         self.robot = robot
         self.cs = robot.contact_set(mask)
 
-    def evaluate(self, s: np.ndarray, v_minus: np.ndarray, derivatives: bool = True):
-        """Returns ``v+`` and, with derivatives, ``dv+/ds`` and ``dv+/dv-``."""
+    def evaluate(self, s: np.ndarray, v_minus: np.ndarray, derivatives: bool = True, Kinv=None, q=None):
+        """Returns ``v+`` and, with derivatives, ``dv+/ds`` and ``dv+/dv-``.
+
+        If the caller has them already: the base's ``(6, 6)`` ``Kinv`` at ``s``
+        (:func:`~pdircol.coordinates.base_rates`) and Pinocchio's configuration ``q``.
+        """
         r, cs = self.robot, self.cs
-        q = to_pinocchio(s)
+        q = to_pinocchio_batch(s[None])[0] if q is None else q
         vp = pin.impulseDynamics(r.model, cs.data, q, v_minus, cs.models, cs.datas, 0.0, r.prox).copy()
         if not derivatives:
             return vp, None, None
+        # computeImpulseDynamicsDerivatives adds to data.dvc_dq instead of overwriting it (pin 4.0.0): without the
+        # reset, each call would add the previous calls' dv+/dq to its own (measured, see bench/eval_bench.py).
+        cs.data.dvc_dq[:] = 0.0
         pin.computeImpulseDynamicsDerivatives(r.model, cs.data, cs.models, cs.datas, 0.0, r.prox)
-        _, _, _, Kinv = base_rates(s[None, 3:6], np.zeros((1, 6)))
+        if Kinv is None:
+            Kinv = base_rates(s[None, 3:6])[3][0]
         dq = cs.data.ddq_dq
         d_ds = np.empty_like(dq)
-        d_ds[:, :6] = dq[:, :6] @ Kinv[0]
+        d_ds[:, :6] = dq[:, :6] @ Kinv
         d_ds[:, 6:] = dq[:, 6:]
         # Pinocchio stores d(v+ - v-)/dv- in data.ddq_dv (checked against finite differences in the tests).
         d_dv = cs.data.ddq_dv + np.eye(r.nv)
         return vp, d_ds, d_dv
 
 
-def _skew(x):
-    return np.array([[0.0, -x[2], x[1]], [x[2], 0.0, -x[0]], [-x[1], x[0], 0.0]])
+def _cross_columns(a, M):
+    """``[a]x M`` for stacks: ``a (..., 3)``, ``M (..., 3, c)`` (the cross product of ``a`` with each column)."""
+    a0, a1, a2 = (a[..., i, None] for i in range(3))
+    out = np.empty_like(M)
+    out[..., 0, :] = a1 * M[..., 2, :] - a2 * M[..., 1, :]
+    out[..., 1, :] = a2 * M[..., 0, :] - a0 * M[..., 2, :]
+    out[..., 2, :] = a0 * M[..., 1, :] - a1 * M[..., 0, :]
+    return out
 
 
 class FootKinematics:
@@ -136,40 +177,58 @@ class FootKinematics:
         self.robot = robot
         self.data = robot.model.createData()
 
-    def evaluate(self, S: np.ndarray, V: np.ndarray, derivatives: bool = True):
+    def evaluate(self, S: np.ndarray, V: np.ndarray, derivatives: bool = True, velocity_derivatives=None,
+                 q=None, Kinv=None):  # fmt: skip
         """``S, V (n, nv)`` -> positions ``p (n, nfeet, 3)`` and world-aligned velocities ``vel``; with
-        derivatives also ``dp/ds``, ``dvel/ds`` and ``dvel/dv`` (each ``(n, nfeet, 3, nv)``)."""
+        derivatives also ``dp/ds``, ``dvel/ds`` and ``dvel/dv`` (each ``(n, nfeet, 3, nv)``).
+
+        ``velocity_derivatives``: optional bool ``(n, nfeet)``, where ``dvel/ds`` is needed (the costly part);
+        elsewhere it is NaN. If the caller has them already: ``q = to_pinocchio_batch(S)`` and the base's
+        ``Kinv (n, 6, 6)`` (:func:`~pdircol.coordinates.base_rates`).
+        """
         r, d, m = self.robot, self.data, self.robot.model
         n, nf, nv = S.shape[0], r.nfeet, r.nv
+        Q = to_pinocchio_batch(S) if q is None else q
         p = np.empty((n, nf, 3))
-        vel = np.empty((n, nf, 3))
-        if derivatives:
-            P_s, W_s, W_v = (np.empty((n, nf, 3, nv)) for _ in range(3))
-            _, _, _, Kinv = base_rates(S[:, 3:6], np.zeros((n, 6)))
+        lwa = pin.LOCAL_WORLD_ALIGNED
+        if not derivatives:
+            vel = np.empty((n, nf, 3))
+            for i in range(n):
+                pin.forwardKinematics(m, d, Q[i], V[i])
+                pin.updateFramePlacements(m, d)
+                for j, fid in enumerate(r.foot_ids):
+                    p[i, j] = d.oMf[fid].translation
+                    vel[i, j] = pin.getFrameVelocity(m, d, fid, lwa).linear
+            return p, vel, None, None, None
+        need = np.ones((n, nf), dtype=bool) if velocity_derivatives is None else velocity_derivatives
+        J = np.empty((n, nf, 6, nv))  # LOCAL_WORLD_ALIGNED frame Jacobians
+        Rf = np.zeros((n, nf, 3, 3))  # frame rotations (where needed)
+        dvl_dq = np.full((n, nf, 3, nv), np.nan)  # d (LOCAL linear velocity) / dq
         zero = np.zeros(nv)
         for i in range(n):
-            q = to_pinocchio(S[i])
-            if derivatives:
-                pin.computeForwardKinematicsDerivatives(m, d, q, V[i], zero)
-            else:
-                pin.forwardKinematics(m, d, q, V[i])
+            pin.computeForwardKinematicsDerivatives(m, d, Q[i], V[i], zero)
             pin.updateFramePlacements(m, d)
             for j, fid in enumerate(r.foot_ids):
-                p[i, j] = d.oMf[fid].translation
-                vel[i, j] = pin.getFrameVelocity(m, d, fid, pin.LOCAL_WORLD_ALIGNED).linear
-                if derivatives:
-                    # getFrameVelocityDerivatives(LOCAL_WORLD_ALIGNED) differentiates the spatial velocity,
-                    # not the world velocity of the point; rotate the LOCAL derivative instead:
-                    # d(R v_l)/dq = R dv_l/dq - [R v_l]x J_angular (checked by finite differences in the tests).
-                    dvl_dq, dvl_dv = pin.getFrameVelocityDerivatives(m, d, fid, pin.LOCAL)
-                    Rf = d.oMf[fid].rotation
-                    Jw = pin.getFrameJacobian(m, d, fid, pin.LOCAL_WORLD_ALIGNED)
-                    dv_dq = Rf @ dvl_dq[:3] - _skew(vel[i, j]) @ Jw[3:]
-                    Jf = Jw[:3]
-                    for out, src in ((P_s, Jf), (W_s, dv_dq)):
-                        out[i, j, :, :6] = src[:, :6] @ Kinv[i]
-                        out[i, j, :, 6:] = src[:, 6:]
-                    W_v[i, j] = Jf
-        if not derivatives:
-            return p, vel, None, None, None
-        return p, vel, P_s, W_s, W_v
+                oMf = d.oMf[fid]
+                p[i, j] = oMf.translation
+                J[i, j] = pin.getFrameJacobian(m, d, fid, lwa)
+                if need[i, j]:
+                    Rf[i, j] = oMf.rotation
+                    dvl_dq[i, j] = pin.getFrameVelocityDerivatives(m, d, fid, pin.LOCAL)[0][:3]
+        # getFrameVelocityDerivatives(LOCAL_WORLD_ALIGNED) differentiates the spatial velocity, not the world
+        # velocity of the point; rotate the LOCAL derivative instead:
+        # d(R v_l)/dq = R dv_l/dq - [R v_l]x J_angular (checked by finite differences in the tests).
+        Jf = J[:, :, :3]
+        vel = np.einsum("nfic,nc->nfi", Jf, V)  # = getFrameVelocity(LOCAL_WORLD_ALIGNED).linear
+        dv_dq = Rf @ dvl_dq - _cross_columns(vel, J[:, :, 3:])
+        Kinv = base_rates(S[:, 3:6])[3] if Kinv is None else Kinv
+        P_s, W_s = (_to_optimizer(src, Kinv) for src in (Jf, dv_dq))
+        return p, vel, P_s, W_s, Jf
+
+
+def _to_optimizer(D, Kinv):
+    """Derivatives w.r.t. Pinocchio's tangent ``(n, nf, 3, nv)`` -> w.r.t. ``s``: base columns times ``Kinv``."""
+    out = np.empty_like(D)
+    out[..., :6] = D[..., :6] @ Kinv[:, None]
+    out[..., 6:] = D[..., 6:]
+    return out

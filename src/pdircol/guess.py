@@ -109,6 +109,36 @@ def foot_targets(tr, base: np.ndarray, kt: np.ndarray, height: float) -> np.ndar
     return out
 
 
+def follow_feet(tr, base: np.ndarray, targets: np.ndarray, kt: np.ndarray) -> None:
+    """Move the base's x, y and yaw with the feet (in place): the base covers the fraction of its way that the
+    feet have covered of theirs, so it advances while feet swing and waits while all stand; in a flight phase
+    it moves at constant speed (no horizontal force in the air)."""
+    p0, pf = targets[0], targets[-1]
+    d = (pf - p0)[:, :2]
+    moving = np.linalg.norm(d, axis=1) > 1e-6
+    if not np.any(moving):
+        return
+    prog = np.einsum("kjc,jc->kj", targets[:, moving, :2] - p0[moving, :2], d[moving]) / np.sum(d[moving] ** 2, 1)
+    a = np.clip(prog.mean(axis=1), 0.0, 1.0)
+    phases = list(zip(tr.phase_knots, tr.task.contacts, strict=True))
+    rate = np.zeros(len(phases))  # d a / dt in each flight phase
+    for p, (ks, mask) in enumerate(phases):
+        t0, t1 = kt[ks[0]], kt[ks[-1]]
+        if not any(mask) and t1 > t0:
+            rate[p] = (a[ks[-1]] - a[ks[0]]) / (t1 - t0)
+            a[ks] = a[ks[0]] + (kt[ks] - t0) * rate[p]
+    # around a flight, the stance phases wind up and absorb: leave/arrive with the flight's speed (Hermite)
+    for p, (ks, mask) in enumerate(phases):
+        t0, t1 = kt[ks[0]], kt[ks[-1]]
+        if any(mask) and t1 > t0:
+            v_in = rate[p - 1] if p > 0 else 0.0
+            v_out = rate[p + 1] if p + 1 < len(phases) else 0.0
+            s = (kt[ks] - t0) / (t1 - t0)
+            a[ks] += (t1 - t0) * (v_in * (s**3 - 2 * s**2 + s) + v_out * (s**3 - s**2))
+    for i in (0, 1, 5):
+        base[:, i] = tr.s_stand[i] + a * (tr.goal_target[i] - tr.s_stand[i])
+
+
 def inverse_kinematics(robot, base_s: np.ndarray, targets: np.ndarray, q_joints0: np.ndarray) -> np.ndarray:
     """Joint angles putting the feet at ``targets (nfeet, 3)`` for a fixed base pose (damped least squares)."""
     model, data = robot.model, robot.data
@@ -157,6 +187,7 @@ def kinematic_guess(tr, dts: np.ndarray) -> np.ndarray:
     base = base_path(tr, kt)
     height = t.swing_height if t.swing_height > 0 else DEFAULT_SWING_HEIGHT
     targets = foot_targets(tr, base, kt, height)
+    follow_feet(tr, base, targets, kt)
     S = np.empty((tr.K, tr.nv))
     qj = tr.s_stand[6:].copy()
     for k in range(tr.K):

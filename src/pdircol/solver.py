@@ -80,24 +80,12 @@ class _Problem:
         W[:, tr.nx :] = np.maximum(tr.robot.tau_limit, 1.0) * 0.5
         scale[tr.K * tr.nw :] = tr.task.dt[1]
         self.scale = scale
-        blocks = tr.constraint_blocks(y0, True)
-        rows, cols, lo, hi, self.names = [], [], [], [], []
-        r0 = 0
-        for name, g, glo, ghi, parts in blocks:
-            m = g.size
-            for c, _J in parts:
-                rr, cc = np.meshgrid(np.arange(r0, r0 + m), c, indexing="ij")
-                rows.append(rr.ravel())
-                cols.append(cc.ravel())
-            lo.append(glo)
-            hi.append(ghi)
-            self.names += [name] * m
-            r0 += m
-        self.rows = np.concatenate(rows)
-        self.cols = np.concatenate(cols)
+        st = tr.constraint_structure()  # static: only the values change between evaluations
+        self.rows, self.cols, self.names = st.rows, st.cols, st.names
         self.col_scale = scale[self.cols]
-        self.m = r0
-        self.cl, self.cu = np.concatenate(lo), np.concatenate(hi)
+        self.m = st.m
+        self.cl, self.cu = st.lo, st.hi
+        self._jac = np.empty(st.nnz)
         self.n_evals = {"f": 0, "g": 0, "jac": 0, "grad": 0}
         self.eval_time = 0.0
         self.best = (np.inf, np.inf, y0.copy())  # (violation, objective, y)
@@ -121,7 +109,7 @@ class _Problem:
     def constraints(self, z):
         t = time.perf_counter()
         self.n_evals["g"] += 1
-        g = np.concatenate([b[1] for b in self.tr.constraint_blocks(z * self.scale, False)])
+        g = self.tr.constraint_values(z * self.scale)
         self.eval_time += time.perf_counter() - t
         return g
 
@@ -129,11 +117,13 @@ class _Problem:
         return self.rows, self.cols
 
     def jacobian(self, z):
+        """Nonzeros in the order of :meth:`jacobianstructure`, in an internal buffer overwritten by the next call
+        (cyipopt copies it). At the ``z`` of the last :meth:`constraints` call only derivatives are added."""
         t = time.perf_counter()
         self.n_evals["jac"] += 1
-        vals = [J.ravel() for b in self.tr.constraint_blocks(z * self.scale, True) for _, J in b[4]]
+        np.multiply(self.tr.constraint_jacobian(z * self.scale), self.col_scale, out=self._jac)
         self.eval_time += time.perf_counter() - t
-        return np.concatenate(vals) * self.col_scale
+        return self._jac
 
     def intermediate(self, alg_mod, iter_count, obj_value, inf_pr, inf_du, mu, d_norm, regularization_size,
                      alpha_du, alpha_pr, ls_trials):  # fmt: skip

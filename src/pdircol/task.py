@@ -31,6 +31,7 @@ class Task:
     friction: float = 0.4
     dt: tuple[float, float] = (0.005, 0.1)
     swing_dt: tuple[float, float] | None = None  # time-step bounds in phases with a foot in the air
+    touchdown_speed: float | None = None  # max horizontal speed of a landing foot just before impact (m/s)
     switch_dt: tuple[float, float] | None = None  # bounds on the first/last step of such phases (lift-off, landing)
     total_time: tuple[float, float] = (0.01, INF)
     phase_duration: tuple[float, float] = (0.0, INF)
@@ -183,6 +184,7 @@ def parse_task(doc: dict, path: str | None = None) -> Task:
     lim_keys = (
         "torque", "friction", "dt", "swing_dt", "switch_dt", "total_time", "phase_duration", "flight_duration",
         "guard_tolerance", "penetration_tolerance", "stance_drift", "stance_speed", "liftoff_force", "impulse_bound",
+        "touchdown_speed",
         "swing_height", "base_velocity",
     )  # fmt: skip
     _check_keys(limits, lim_keys, "limits")
@@ -206,7 +208,7 @@ def parse_task(doc: dict, path: str | None = None) -> Task:
     for k in ("guard_tolerance", "penetration_tolerance", "stance_drift", "stance_speed", "base_velocity"):
         if k in limits:
             kw[k] = _num(limits[k], f"limits.{k}", True)
-    for k in ("liftoff_force", "impulse_bound"):
+    for k in ("liftoff_force", "impulse_bound", "touchdown_speed"):
         if k in limits:
             kw[k] = _num(limits[k], f"limits.{k}", True)
     if "swing_height" in limits:

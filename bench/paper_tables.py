@@ -1,0 +1,154 @@
+"""Solve the paper's motions, execute each in MuJoCo, and print Tables I and II beside the paper's numbers.
+
+python bench/paper_tables.py                          # all motions, markdown to stdout
+python bench/paper_tables.py --md bench/paper_tables.md --json bench/paper_tables.json --runs runs/paper
+python bench/paper_tables.py walk trot                # a subset (task names in tasks/)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pdircol.plan import plan
+from pdircol.simulation import TrackOptions
+from pdircol.task import load_task
+from pdircol.track import track
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# Pardo et al., RSS 2017, Table I (SNOPT) and Table II.
+PAPER_TABLE_I = {
+    "walk": {"nodes": 36, "phases": 9, "solve_s": 140.33, "iterations": "14/95590", "motion_s": 2.1},
+    "trot": {"nodes": 26, "phases": 6, "solve_s": 535.16, "iterations": "296/233144", "motion_s": 2.0},
+}
+PAPER_TABLE_II = {
+    "trot_t1": {"nodes": 22, "phases": 4, "x_min": 0.20, "v_max": 0.49, "motion_s": 1.22},
+    "trot_t2": {"nodes": 22, "phases": 4, "x_min": 0.30, "v_max": 0.70, "motion_s": 1.372},
+    "trot_t3": {"nodes": 26, "phases": 6, "x_min": 0.60, "v_max": 0.72, "motion_s": 2.0},
+}
+JUMPS = ["jump_forward", "jump_forward_04", "jump_forward_05", "jump_sideways", "jump_turn"]
+ALL = ["walk", "trot", "trot_t1", "trot_t2", "trot_t3", *JUMPS]
+
+
+def run(name: str, runs: Path) -> dict:
+    task = load_task(ROOT / "tasks" / f"{name}.toml")
+    out = runs / name
+    t0 = time.perf_counter()
+    res = plan(task, out=out, progress=False)
+    wall = time.perf_counter() - t0
+    rep, traj = res.report, res.trajectory
+    dense = np.load(out / "trajectory.npz")
+    vb = _base_world_speed(dense["q_dense"], dense["v_dense"])
+    row = {
+        "task": name, "nodes": task.n_nodes, "phases": task.n_phases, "contacts": ",".join(
+            "".join("1" if c else "0" for c in m) for m in task.contacts),
+        "status": rep["status"], "converged": rep["converged"], "iterations": rep["iterations"],
+        "solve_s": rep["solve_time_s"], "build_s": rep["build_time_s"], "wall_s": wall,
+        "motion_s": rep["motion_time_s"], "x_final": rep["final_base"]["xyz"][0],
+        "y_final": rep["final_base"]["xyz"][1], "yaw_final_deg": rep["final_base"]["rpy_deg"][2],
+        "v_max": float(vb.max()), "eta_max": max(rep["checks"]["eta_max_nodes"], rep["checks"]["eta_max_dense"]),
+        "flight_s": float(sum(d for d, m in zip(rep["phase_durations_s"], task.contacts, strict=True)
+                              if not any(m))),
+        "feet_step_x_min": float(min(d[0] for d in rep["feet_displacement_m"].values())),
+    }  # fmt: skip
+    if rep["converged"]:
+        m = track(out, TrackOptions(), progress=False, plot=True)
+        row.update(
+            tracked_fell=m["fell"],
+            tracked_err_final_m=m["base_pos_err_final_m"],
+            tracked_rot_err_final_deg=m["base_rot_err_final_deg"],
+            tracked_slip_m=m["foot_slip_max_m"],
+        )
+    del traj
+    return row
+
+
+def _base_world_speed(q, v):
+    import pinocchio as pin
+
+    return np.array([np.linalg.norm(pin.Quaternion(qq[3:7]).toRotationMatrix() @ vv[:3]) for qq, vv in zip(q, v,
+                     strict=True)])  # fmt: skip
+
+
+def _fmt(x, spec=".3g"):
+    if x is None:
+        return "-"
+    if isinstance(x, bool):
+        return "yes" if x else "no"
+    if isinstance(x, float):
+        return format(x, spec)
+    return str(x)
+
+
+def _track_cell(r):
+    if "tracked_fell" not in r:
+        return "not run"
+    return ("FELL" if r["tracked_fell"] else "ok") + f", {100 * r['tracked_err_final_m']:.1f} cm"
+
+
+def markdown(rows: dict) -> str:
+    out = ["**Table I** (paper: SNOPT on the authors' machine; ours: IPOPT on this 2-core machine)", "",
+           "| motion | nodes | phases | contact sequence | solve s (paper) | solve s (ours) | iterations (paper) | "
+           "iterations (ours) | motion s (paper) | motion s (ours) | MuJoCo track |",
+           "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for name, p in PAPER_TABLE_I.items():
+        r = rows.get(name)
+        if r is None:
+            continue
+        out.append(f"| {name} | {r['nodes']} | {r['phases']} | {r['contacts']} | {p['solve_s']} | "
+                   f"{_fmt(r['solve_s'])} | {p['iterations']} | {r['iterations']} | {p['motion_s']} | "
+                   f"{_fmt(r['motion_s'])} | {_track_cell(r)} |")  # fmt: skip
+    out += ["", "**Table II** (trots)", "",
+            "| trot | nodes | phases | x_min m | max base speed m/s (paper) | (ours) | motion s (paper) | (ours) | "
+            "solve s | MuJoCo track |", "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for name, p in PAPER_TABLE_II.items():
+        r = rows.get(name)
+        if r is None:
+            continue
+        out.append(f"| {name} | {r['nodes']} | {r['phases']} | {p['x_min']:.2f} | {p['v_max']} | {_fmt(r['v_max'])} | "
+                   f"{p['motion_s']} | {_fmt(r['motion_s'])} | {_fmt(r['solve_s'])} | {_track_cell(r)} |")  # fmt: skip
+    out += ["", "**Jumps** (paper section VI.A.3; no timings in the paper)", "",
+            "| jump | final x, y m, yaw deg | flight s | solve s | iterations | converged | MuJoCo track |",
+            "|---|---|---|---|---|---|---|"]  # fmt: skip
+    for name in JUMPS:
+        r = rows.get(name)
+        if r is None:
+            continue
+        out.append(f"| {name} | {r['x_final']:.3f}, {r['y_final']:.3f}, {r['yaw_final_deg']:.1f} | "
+                   f"{_fmt(r['flight_s'])} | {_fmt(r['solve_s'])} | {r['iterations']} | {_fmt(r['converged'])} | "
+                   f"{_track_cell(r)} |")  # fmt: skip
+    return "\n".join(out) + "\n"
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("tasks", nargs="*", help=f"subset of {', '.join(ALL)}")
+    ap.add_argument("--runs", default=str(ROOT / "runs" / "paper"), help="where plans and tracks are written")
+    ap.add_argument("--md", help="write the markdown tables here")
+    ap.add_argument("--json", help="write the rows as JSON here")
+    args = ap.parse_args()
+    names = args.tasks or ALL
+    rows = {}
+    for name in names:
+        print(f"solving {name} ...", flush=True)
+        rows[name] = run(name, Path(args.runs))
+        r = rows[name]
+        print(f"  {r['status']}, {r['iterations']} iterations, {r['solve_s']:.2f} s, motion {r['motion_s']:.2f} s, "
+              f"track: {_track_cell(r)}", flush=True)  # fmt: skip
+    md = markdown(rows)
+    print(md)
+    if args.md:
+        Path(args.md).write_text(md)
+    if args.json:
+        meta = {"machine": platform.processor() or platform.machine(), "python": platform.python_version()}
+        Path(args.json).write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
