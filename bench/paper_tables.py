@@ -33,7 +33,8 @@ PAPER_TABLE_II = {
     "trot_t3": {"nodes": 26, "phases": 6, "x_min": 0.60, "v_max": 0.72, "motion_s": 2.0},
 }
 JUMPS = ["jump_forward", "jump_forward_04", "jump_forward_05", "jump_sideways", "jump_turn"]
-ALL = ["walk", "trot", "trot_t1", "trot_t2", "trot_t3", *JUMPS]
+BEYOND = ["pace", "bound", "pronk", "anymal_trot", "anymal_jump", "go1_trot", "go1_jump"]
+ALL = ["walk", "trot", "trot_t1", "trot_t2", "trot_t3", *JUMPS, *BEYOND]
 
 
 def run(name: str, runs: Path) -> dict:
@@ -56,6 +57,10 @@ def run(name: str, runs: Path) -> dict:
         "flight_s": float(sum(d for d, m in zip(rep["phase_durations_s"], task.contacts, strict=True)
                               if not any(m))),
         "feet_step_x_min": float(min(d[0] for d in rep["feet_displacement_m"].values())),
+        "feet_step_x_max": float(max(d[0] for d in rep["feet_displacement_m"].values())),
+        "yaw_turned_in_flight_deg": _yaw_in_flight(dense),
+        "footprint_yaw_deg": _footprint_yaw(res.robot, dense["q"]),
+        "robot": task.robot,
     }  # fmt: skip
     if rep["converged"]:
         m = track(out, TrackOptions(), progress=False, plot=True)
@@ -67,6 +72,28 @@ def run(name: str, runs: Path) -> dict:
         )
     del traj
     return row
+
+
+def _footprint_yaw(robot, q) -> float:
+    """Rotation of the feet's footprint (first-to-last foot diagonal) from the first to the last knot (deg);
+    the feet can only turn while off the ground."""
+    a, b = (robot.foot_positions(qq) for qq in (q[0], q[-1]))
+    d0, d1 = a[0, :2] - a[-1, :2], b[0, :2] - b[-1, :2]
+    return float(np.degrees(np.arctan2(d0[0] * d1[1] - d0[1] * d1[0], d0 @ d1)))
+
+
+def _yaw_in_flight(z) -> float:
+    """Yaw change of the base while no foot touches the ground (deg), summed over flights."""
+    import pinocchio as pin
+
+    air = ~z["contact_dense"].any(axis=1)
+    if not air.any():
+        return 0.0
+    yaw = np.unwrap([pin.rpy.matrixToRpy(pin.Quaternion(q[3:7]).toRotationMatrix())[2] for q in z["q_dense"]])
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], air.astype(int), [0]])))
+    return float(np.degrees(sum(yaw[min(b, len(yaw) - 1)] - yaw[max(a - 1, 0)] for a, b in zip(edges[::2],
+                                                                                               edges[1::2],
+                                                                                               strict=True))))
 
 
 def _base_world_speed(q, v):
@@ -114,14 +141,26 @@ def markdown(rows: dict) -> str:
         out.append(f"| {name} | {r['nodes']} | {r['phases']} | {p['x_min']:.2f} | {p['v_max']} | {_fmt(r['v_max'])} | "
                    f"{p['motion_s']} | {_fmt(r['motion_s'])} | {_fmt(r['solve_s'])} | {_track_cell(r)} |")  # fmt: skip
     out += ["", "**Jumps** (paper section VI.A.3; no timings in the paper)", "",
-            "| jump | final x, y m, yaw deg | flight s | solve s | iterations | converged | MuJoCo track |",
-            "|---|---|---|---|---|---|---|"]  # fmt: skip
+            "| jump | final x, y m, yaw deg | flight s | base yaw in flight deg | footprint turned deg | solve s | "
+            "iterations | converged | MuJoCo track |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for name in JUMPS:
         r = rows.get(name)
         if r is None:
             continue
         out.append(f"| {name} | {r['x_final']:.3f}, {r['y_final']:.3f}, {r['yaw_final_deg']:.1f} | "
-                   f"{_fmt(r['flight_s'])} | {_fmt(r['solve_s'])} | {r['iterations']} | {_fmt(r['converged'])} | "
+                   f"{_fmt(r['flight_s'])} | {r['yaw_turned_in_flight_deg']:.1f} | {r['footprint_yaw_deg']:.1f} | "
+                   f"{_fmt(r['solve_s'])} | "
+                   f"{r['iterations']} | {_fmt(r['converged'])} | "
+                   f"{_track_cell(r)} |")  # fmt: skip
+    out += ["", "**Beyond the paper** (gaits and other robots; each robot with its own limits)", "",
+            "| task | robot | nodes | phases | feet step x m (min-max) | solve s | iterations | converged | "
+            "MuJoCo track |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for name in BEYOND:
+        r = rows.get(name)
+        if r is None:
+            continue
+        out.append(f"| {name} | {r['robot']} | {r['nodes']} | {r['phases']} | {r['feet_step_x_min']:.3f}-"
+                   f"{r['feet_step_x_max']:.3f} | {_fmt(r['solve_s'])} | {r['iterations']} | {_fmt(r['converged'])} | "
                    f"{_track_cell(r)} |")  # fmt: skip
     return "\n".join(out) + "\n"
 

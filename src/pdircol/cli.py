@@ -43,6 +43,17 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument("--max-iter", type=int, help="IPOPT iteration limit (overrides solver.max_iter)")
     pl.add_argument("--ipopt", action="append", default=[], metavar="KEY=VALUE", help="any IPOPT option, repeatable")
 
+    pl.add_argument("--plots", action="store_true", help="also write DIR/plots/*.png (as 'pdircol plot DIR')")
+
+    pt = sub.add_parser(
+        "plot",
+        help="figures of a plan (and its MuJoCo track, if any) into DIR/plots/*.png",
+        description="Ground reaction forces (paper Fig. 3), base pose planned vs tracked (Fig. 4), foot positions "
+        "(Fig. 5), joint torques with limits, acceleration-constraint violation eta (Fig. 7), stance-foot speed "
+        "(Fig. 8) and friction-cone usage; phases shaded by contact set.",
+    )
+    pt.add_argument("dir", help="a plan directory (with trajectory.npz), e.g. runs/trot")
+
     tr = sub.add_parser(
         "track",
         help="execute DIR/trajectory.npz in MuJoCo under the whole-body controller; write DIR/track.json + .png",
@@ -105,6 +116,8 @@ def _cmd_plan(args) -> int:
               file=sys.stderr)  # fmt: skip
     result = plan(task, out=out, warm=args.warm_start, options=opts, progress=not args.quiet)
     rep = result.report
+    if args.plots:
+        _write_plots(out)
     c = rep["checks"]
     print(
         f"{rep['status']}: {rep['iterations']} iterations, solve {rep['solve_time_s']:.2f} s "
@@ -114,6 +127,27 @@ def _cmd_plan(args) -> int:
         f"stance foot speed {c['stance_foot_speed_max'] * 1e3:.2f} mm/s -> {out}"
     )
     return 0 if rep["converged"] else 1
+
+
+def _write_plots(run_dir) -> list:
+    import json
+
+    import numpy as np
+
+    from .plots import plot_plan
+    from .track import robot_of_plan
+
+    d = Path(run_dir)
+    if not (d / "trajectory.npz").is_file():
+        raise PdircolError(f"DIR: no trajectory.npz in '{run_dir}'; run 'pdircol plan TASK --out {run_dir}' first")
+    robot, _ = robot_of_plan(d / "trajectory.npz")
+    mu = 0.4
+    if (d / "report.json").is_file():
+        mu = json.loads((d / "report.json").read_text()).get("friction", mu)
+    log = np.load(d / "track.npz") if (d / "track.npz").is_file() else None
+    paths = plot_plan(d, robot, mu=mu, track_log=log)
+    print(f"wrote {len(paths)} figures to {d / 'plots'}: " + ", ".join(p.name for p in paths))
+    return paths
 
 
 def _cmd_track(args) -> int:
@@ -156,6 +190,9 @@ def main(argv=None) -> int:
             return _cmd_plan(args)
         if args.command == "track":
             return _cmd_track(args)
+        if args.command == "plot":
+            _write_plots(args.dir)
+            return 0
     except PdircolError as exc:
         print(f"pdircol: error: {exc}", file=sys.stderr)
         return exc.exit_code

@@ -132,7 +132,7 @@ def plan(task: Task, out: str | Path | None = None, warm: str | None = None, opt
     checks["rollout_position_error_max_m"] = roll["position_m"]
     checks["rollout_velocity_error_max_m_s"] = roll["linear_velocity_m_s"]
     checks["rollout_joint_velocity_error_max_rad_s"] = roll["joint_velocity_rad_s"]
-    report = make_report(task, res, traj, checks, {"robot": task.robot, "warm_start": warm})
+    report = make_report(task, res, traj, checks, {"robot": task.robot, "warm_start": warm, "friction": task.friction})
     if out is not None:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)

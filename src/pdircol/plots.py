@@ -82,3 +82,147 @@ def _two_legs(robot):
     front = next((k for k in keys if k.lower().startswith(("lf", "fl"))), keys[0])
     hind = next((k for k in keys if k.lower().startswith(("rh", "rr", "hr"))), keys[-1])
     return [(front, groups[front]), (hind, groups[hind])]
+
+
+# plan figures (pdircol plot) ---------------------------------------------------------------------------------
+def _dense(z):
+    return z["t_dense"], z["q_dense"], z["v_dense"], z["a_dense"], z["tau_dense"], z["contact_dense"]
+
+
+def _eta_dense(robot, z) -> np.ndarray:
+    """|Jc qdd + Jdot_c qd| of the planned stance feet along the 250 Hz samples (paper Fig. 7)."""
+    from .projected import constraint_drift, constraint_jacobian
+
+    t, q, v, a, _, contact = _dense(z)
+    out = np.zeros(len(t))
+    for i in range(len(t)):
+        if contact[i].any():
+            Jc = constraint_jacobian(robot, q[i], contact[i])
+            out[i] = np.max(np.abs(Jc @ a[i] + constraint_drift(robot, q[i], v[i], contact[i])))
+    return out
+
+
+COLOUR_NAMES = ["blue", "orange", "green", "red", "purple", "brown", "pink", "grey", "olive", "cyan"]
+
+
+def _finish(fig, ax_list, t, contact, path, title):
+    colours = {}
+    for ax in ax_list:
+        colours = shade_phases(ax, t, contact, None)
+        ax.grid(alpha=0.3)
+    key = ", ".join(f"{k} {COLOUR_NAMES[int(c[1:])]}" for k, c in colours.items())
+    fig.suptitle(f"{title}\nbackground: contact set ({key})", fontsize=10)
+    fig.savefig(path, dpi=110)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+
+
+def plot_plan(run_dir, robot, mu: float = 0.4, track_log=None) -> list:
+    """All plan figures into ``run_dir/plots``; returns the paths."""
+    from pathlib import Path
+
+    plt = _mpl()
+    d = Path(run_dir)
+    z = np.load(d / "trajectory.npz")
+    t, q, v, a, tau, contact = _dense(z)
+    forces = z["forces_dense"]
+    feet = list(robot.feet)
+    outd = d / "plots"
+    outd.mkdir(exist_ok=True)
+    name = d.name
+    paths = []
+
+    # ground reaction forces (Fig. 3)
+    fig, axes = plt.subplots(len(feet), 1, figsize=(10, 2.1 * len(feet)), sharex=True, constrained_layout=True)
+    for j, ax in enumerate(np.atleast_1d(axes)):
+        for c, lab in enumerate("xyz"):
+            ax.plot(t, forces[:, j, c], f"C{c}", lw=1.4, label=f"f_{lab}")
+        ax.set_ylabel(f"{feet[j]} [N]")
+        ax.legend(ncol=3, fontsize=8, loc="upper right")
+    np.atleast_1d(axes)[-1].set_xlabel("time [s]")
+    paths.append(outd / "forces.png")
+    _finish(fig, np.atleast_1d(axes), t, contact, paths[-1], f"{name}: ground reaction forces (world frame)")
+
+    # base position and orientation (Fig. 4), planned vs tracked
+    fig, axes = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True, constrained_layout=True)
+    rpy = _rpy_deg(q)
+    for i, lab in enumerate("xyz"):
+        axes[0].plot(t, q[:, i], f"C{i}", lw=1.5, label=f"{lab} plan")
+    for i, lab in enumerate(("roll", "pitch", "yaw")):
+        axes[1].plot(t, rpy[:, i], f"C{i}", lw=1.5, label=f"{lab} plan")
+    if track_log is not None:
+        tt, qt = track_log["t"], track_log["q"]
+        rt = _rpy_deg(qt)
+        for i in range(3):
+            axes[0].plot(tt, qt[:, i], f"C{i}--", lw=1.2, label=f"{'xyz'[i]} tracked (MuJoCo)")
+            axes[1].plot(tt, rt[:, i], f"C{i}--", lw=1.2, label=f"{('roll', 'pitch', 'yaw')[i]} tracked")
+    axes[0].set_ylabel("base position [m]")
+    axes[1].set_ylabel("base orientation [deg]")
+    axes[1].set_xlabel("time [s]")
+    for ax in axes:
+        ax.legend(ncol=3, fontsize=8)
+    paths.append(outd / "base.png")
+    _finish(fig, axes, t, contact, paths[-1], f"{name}: base pose" + (" (plan solid, tracked dashed)"
+                                                                        if track_log is not None else ""))
+
+    # feet positions (Fig. 5)
+    P = np.array([robot.foot_positions(qq) for qq in q])
+    fig, axes = plt.subplots(3, 1, figsize=(10, 7), sharex=True, constrained_layout=True)
+    for c, lab in enumerate("xyz"):
+        for j, f in enumerate(feet):
+            axes[c].plot(t, P[:, j, c], f"C{j}", lw=1.4, label=f)
+        axes[c].set_ylabel(f"foot {lab} [m]")
+    axes[0].legend(ncol=len(feet), fontsize=8)
+    axes[-1].set_xlabel("time [s]")
+    paths.append(outd / "feet.png")
+    _finish(fig, axes, t, contact, paths[-1], f"{name}: foot positions (contact frames)")
+
+    # joint torques with limits
+    names = robot.joint_names
+    groups = {}
+    for i, n in enumerate(names):
+        groups.setdefault(n.split("_")[0], []).append(i)
+    fig, axes = plt.subplots(len(groups), 1, figsize=(10, 2.1 * len(groups)), sharex=True, constrained_layout=True)
+    for ax, (leg, idx) in zip(np.atleast_1d(axes), groups.items(), strict=True):
+        for c, i in enumerate(idx):
+            ax.plot(t, tau[:, i], f"C{c}", lw=1.4, label=names[i])
+            ax.axhline(robot.tau_limit[i], color=f"C{c}", ls=":", lw=0.8)
+            ax.axhline(-robot.tau_limit[i], color=f"C{c}", ls=":", lw=0.8)
+        ax.set_ylabel(f"{leg} [Nm]")
+        ax.legend(ncol=len(idx), fontsize=8, loc="upper right")
+    np.atleast_1d(axes)[-1].set_xlabel("time [s]")
+    paths.append(outd / "torques.png")
+    _finish(fig, np.atleast_1d(axes), t, contact, paths[-1], f"{name}: joint torques (dotted: limits)")
+
+    # eta (Fig. 7) and stance-foot speed (Fig. 8)
+    eta = _eta_dense(robot, z)
+    vel = np.array([robot.foot_velocities(qq, vv) for qq, vv in zip(q, v, strict=True)])
+    speed = np.linalg.norm(vel, axis=2)
+    fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True, constrained_layout=True)
+    axes[0].semilogy(t, np.maximum(eta, 1e-17), "k", lw=1.2)
+    axes[0].set_ylabel("eta = |Jc qdd + dJc qd| [m/s^2]")
+    axes[0].set_ylim(1e-17, 1e-6)
+    for j, f in enumerate(feet):
+        sp = np.where(contact[:, j], speed[:, j], np.nan)
+        axes[1].plot(t, 1e3 * sp, f"C{j}", lw=1.4, label=f)
+    axes[1].set_ylabel("stance-foot speed [mm/s]")
+    axes[1].set_xlabel("time [s]")
+    axes[1].legend(ncol=len(feet), fontsize=8)
+    paths.append(outd / "constraints.png")
+    _finish(fig, axes, t, contact, paths[-1], f"{name}: acceleration-constraint violation (Fig. 7) and stance-foot "
+                                              "speed (Fig. 8)")  # fmt: skip
+
+    # friction-cone usage
+    fig, ax = plt.subplots(1, 1, figsize=(10, 3.5), constrained_layout=True)
+    for j, f in enumerate(feet):
+        fz = forces[:, j, 2]
+        use = np.where(contact[:, j] & (fz > 1e-6), np.hypot(forces[:, j, 0], forces[:, j, 1]) / (mu * np.maximum(fz,
+                       1e-9)), np.nan)  # fmt: skip
+        ax.plot(t, use, f"C{j}", lw=1.4, label=f)
+    ax.axhline(1.0, color="r", ls="--", lw=1, label="cone boundary")
+    ax.set(xlabel="time [s]", ylabel=f"|f_xy| / (mu f_z), mu = {mu:g}", ylim=(0, 1.1))
+    ax.legend(ncol=len(feet) + 1, fontsize=8)
+    paths.append(outd / "friction.png")
+    _finish(fig, [ax], t, contact, paths[-1], f"{name}: friction-cone usage of the stance feet")
+    return paths
