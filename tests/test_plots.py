@@ -22,3 +22,21 @@ def test_plot_cli_writes_all_figures(jump_plan):
 def test_plot_cli_reports_a_missing_plan(tmp_path):
     r = subprocess.run([sys.executable, "-m", "pdircol.cli", "plot", str(tmp_path)], capture_output=True, text=True)
     assert r.returncode == 2 and "trajectory.npz" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_render_cli_writes_a_video(jump_plan):
+    _, out = jump_plan
+    r = subprocess.run([sys.executable, "-m", "pdircol.cli", "render", str(out), "--fps", "10", "--size", "160x120",
+                        "-q"], capture_output=True, text=True)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    import imageio.v2 as imageio
+
+    frames = imageio.mimread(out / "motion.mp4")
+    z = np.load(out / "trajectory.npz")
+    assert abs(len(frames) - 10 * z["t_dense"][-1]) <= 2  # real time at 10 fps
+    assert frames[0].shape[0] == 120 and frames[0].shape[1] in (160, 320)  # plan, and the track beside it
+    assert np.std(frames[0]) > 10 and np.abs(frames[0].astype(float) - frames[len(frames) // 2]).mean() > 0.5
+    assert (out / "motion.gif").stat().st_size > 10_000
+    bad = subprocess.run([sys.executable, "-m", "pdircol.cli", "render", str(out), "--size", "big"],
+                         capture_output=True, text=True)  # fmt: skip
+    assert bad.returncode == 2 and "--size" in bad.stderr

@@ -54,6 +54,20 @@ def _parser() -> argparse.ArgumentParser:
     )
     pt.add_argument("dir", help="a plan directory (with trajectory.npz), e.g. runs/trot")
 
+    rd = sub.add_parser(
+        "render",
+        help="video of the plan (and its MuJoCo track beside it, if any): DIR/motion.mp4 and DIR/motion.gif",
+        description="Render the plan kinematically with the robot's meshes in MuJoCo, offscreen (EGL or OSMesa, "
+        "no display needed), camera following the base, planned stance feet marked red; with DIR/track.npz the "
+        "tracked simulation is rendered beside it. Real time by default.",
+    )
+    rd.add_argument("dir", help="a plan directory (with trajectory.npz), e.g. runs/trot")
+    rd.add_argument("--fps", type=int, default=30, help="frames per second (default 30)")
+    rd.add_argument("--size", default="640x480", metavar="WxH", help="frame size of one view (default 640x480)")
+    rd.add_argument("--speed", type=float, default=1.0, help="playback speed, 0.25 = slow motion (default 1)")
+    rd.add_argument("--no-gif", action="store_true", help="skip motion.gif")
+    rd.add_argument("--quiet", "-q", action="store_true", help="no progress output")
+
     tr = sub.add_parser(
         "track",
         help="execute DIR/trajectory.npz in MuJoCo under the whole-body controller; write DIR/track.json + .png",
@@ -150,6 +164,19 @@ def _write_plots(run_dir) -> list:
     return paths
 
 
+def _cmd_render(args) -> int:
+    from .render import render_motion  # first: it selects offscreen OpenGL before MuJoCo is imported
+
+    try:
+        w, h = (int(x) for x in args.size.lower().split("x"))
+    except ValueError:
+        raise PdircolError(f"--size: expected WIDTHxHEIGHT, e.g. 640x480, got '{args.size}'") from None
+    paths = render_motion(args.dir, fps=args.fps, size=(w, h), speed=args.speed, gif=not args.no_gif,
+                          progress=not args.quiet)  # fmt: skip
+    print("wrote " + ", ".join(f"{p} ({p.stat().st_size / 1e6:.1f} MB)" for p in paths))
+    return 0
+
+
 def _cmd_track(args) -> int:
     from .simulation import Push, TrackOptions
     from .track import track
@@ -190,6 +217,8 @@ def main(argv=None) -> int:
             return _cmd_plan(args)
         if args.command == "track":
             return _cmd_track(args)
+        if args.command == "render":
+            return _cmd_render(args)
         if args.command == "plot":
             _write_plots(args.dir)
             return 0

@@ -416,8 +416,19 @@ def _build_spec(robot, friction, timestep, mass_scale, solref, directory, visual
     pin.forwardKinematics(model, pdata, robot.q_stand)
     bottoms = [(pdata.oMi[jid] * placement).translation[2] - r for jid, placement, r in spheres]
     floor_z = float(np.mean(bottoms))
+    # Looks only (rendering): a checker floor, a light sky, a sun.
+    tex, builtin = mujoco.mjtTexture, mujoco.mjtBuiltin
+    spec.add_texture(name="floor_grid", type=tex.mjTEXTURE_2D, builtin=builtin.mjBUILTIN_CHECKER,
+                     rgb1=[0.82, 0.84, 0.86], rgb2=[0.66, 0.69, 0.72], width=256, height=256)  # fmt: skip
+    spec.add_texture(name="sky", type=tex.mjTEXTURE_SKYBOX, builtin=builtin.mjBUILTIN_GRADIENT,
+                     rgb1=[0.95, 0.96, 0.98], rgb2=[0.72, 0.78, 0.86], width=256, height=256)  # fmt: skip
+    grid = spec.add_material(name="floor_grid", texrepeat=[4, 4], texuniform=True)
+    grid.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "floor_grid"
+    spec.worldbody.add_light(name="sun", pos=[0, 0, 5], dir=[0.3, 0.3, -1], diffuse=[0.6, 0.6, 0.6],
+                             type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, castshadow=False)  # fmt: skip
     spec.worldbody.add_geom(
         name="floor",
+        material="floor_grid",
         type=mujoco.mjtGeom.mjGEOM_PLANE,
         size=[0, 0, 0.05],
         pos=[0, 0, floor_z],
