@@ -113,6 +113,10 @@ def _fmt(x, spec=".3g"):
     return str(x)
 
 
+def _steps(r):
+    return f"{r['feet_step_x_min']:.3f}-{r['feet_step_x_max']:.3f}"
+
+
 def _track_cell(r):
     if "tracked_fell" not in r:
         return "not run"
@@ -122,24 +126,25 @@ def _track_cell(r):
 def markdown(rows: dict) -> str:
     out = ["**Table I** (paper: SNOPT on the authors' machine; ours: IPOPT on this 2-core machine)", "",
            "| motion | nodes | phases | contact sequence | solve s (paper) | solve s (ours) | iterations (paper) | "
-           "iterations (ours) | motion s (paper) | motion s (ours) | MuJoCo track |",
-           "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+           "iterations (ours) | motion s (paper) | motion s (ours) | feet step x m | MuJoCo track |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for name, p in PAPER_TABLE_I.items():
         r = rows.get(name)
         if r is None:
             continue
         out.append(f"| {name} | {r['nodes']} | {r['phases']} | {r['contacts']} | {p['solve_s']} | "
                    f"{_fmt(r['solve_s'])} | {p['iterations']} | {r['iterations']} | {p['motion_s']} | "
-                   f"{_fmt(r['motion_s'])} | {_track_cell(r)} |")  # fmt: skip
+                   f"{_fmt(r['motion_s'])} | {_steps(r)} | {_track_cell(r)} |")  # fmt: skip
     out += ["", "**Table II** (trots)", "",
             "| trot | nodes | phases | x_min m | max base speed m/s (paper) | (ours) | motion s (paper) | (ours) | "
-            "solve s | MuJoCo track |", "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+            "feet step x m | solve s | MuJoCo track |", "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for name, p in PAPER_TABLE_II.items():
         r = rows.get(name)
         if r is None:
             continue
         out.append(f"| {name} | {r['nodes']} | {r['phases']} | {p['x_min']:.2f} | {p['v_max']} | {_fmt(r['v_max'])} | "
-                   f"{p['motion_s']} | {_fmt(r['motion_s'])} | {_fmt(r['solve_s'])} | {_track_cell(r)} |")  # fmt: skip
+                   f"{p['motion_s']} | {_fmt(r['motion_s'])} | {_steps(r)} | {_fmt(r['solve_s'])} | "
+                   f"{_track_cell(r)} |")  # fmt: skip
     out += ["", "**Jumps** (paper section VI.A.3; no timings in the paper)", "",
             "| jump | final x, y m, yaw deg | flight s | base yaw in flight deg | footprint turned deg | solve s | "
             "iterations | converged | MuJoCo track |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
@@ -159,9 +164,8 @@ def markdown(rows: dict) -> str:
         r = rows.get(name)
         if r is None:
             continue
-        out.append(f"| {name} | {r['robot']} | {r['nodes']} | {r['phases']} | {r['feet_step_x_min']:.3f}-"
-                   f"{r['feet_step_x_max']:.3f} | {_fmt(r['solve_s'])} | {r['iterations']} | {_fmt(r['converged'])} | "
-                   f"{_track_cell(r)} |")  # fmt: skip
+        out.append(f"| {name} | {r['robot']} | {r['nodes']} | {r['phases']} | {_steps(r)} | {_fmt(r['solve_s'])} | "
+                   f"{r['iterations']} | {_fmt(r['converged'])} | {_track_cell(r)} |")  # fmt: skip
     return "\n".join(out) + "\n"
 
 

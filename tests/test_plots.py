@@ -5,6 +5,7 @@ import sys
 
 import matplotlib.image as mpimg
 import numpy as np
+import pytest
 
 FIGURES = ["forces.png", "base.png", "feet.png", "torques.png", "constraints.png", "friction.png"]
 
@@ -28,6 +29,8 @@ def test_render_cli_writes_a_video(jump_plan):
     _, out = jump_plan
     r = subprocess.run([sys.executable, "-m", "pdircol.cli", "render", str(out), "--fps", "10", "--size", "160x120",
                         "-q"], capture_output=True, text=True)  # fmt: skip
+    if r.returncode == 2 and "offscreen OpenGL" in r.stderr:
+        pytest.skip("no EGL/OSMesa on this machine: apt-get install libegl1 libgl1-mesa-dri")
     assert r.returncode == 0, r.stderr
     import imageio.v2 as imageio
 
