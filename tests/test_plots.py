@@ -35,8 +35,10 @@ def test_render_cli_writes_a_video(jump_plan):
     import imageio.v2 as imageio
 
     frames = imageio.mimread(out / "motion.mp4")
-    z = np.load(out / "trajectory.npz")
-    assert abs(len(frames) - 10 * z["t_dense"][-1]) <= 2  # real time at 10 fps
+    duration = np.load(out / "trajectory.npz")["t_dense"][-1]
+    if (out / "track.npz").is_file():  # the track also holds the final posture after the plan
+        duration = max(duration, np.load(out / "track.npz")["t"][-1])
+    assert abs(len(frames) - 10 * duration) <= 2  # real time at 10 fps
     assert frames[0].shape[0] == 120 and frames[0].shape[1] in (160, 320)  # plan, and the track beside it
     assert np.std(frames[0]) > 10 and np.abs(frames[0].astype(float) - frames[len(frames) // 2]).mean() > 0.5
     assert (out / "motion.gif").stat().st_size > 10_000

@@ -54,6 +54,16 @@ def _parser() -> argparse.ArgumentParser:
     )
     pt.add_argument("dir", help="a plan directory (with trajectory.npz), e.g. runs/trot")
 
+    vw = sub.add_parser(
+        "view",
+        help="write DIR/motion.html: a self-contained page that plays the motion in 3D (and the track, if any)",
+        description="Write DIR/motion.html, one self-contained HTML file (no server, no network access) that plays "
+        "the plan in 3D with the robot's meshes, contact feet and ground reaction forces, and the MuJoCo-tracked "
+        "motion as a semi-transparent copy when DIR/track.npz exists. Open it in any browser with WebGL2.",
+    )
+    vw.add_argument("dir", help="a plan directory (with trajectory.npz), e.g. runs/trot")
+    vw.add_argument("--fps", type=float, default=50.0, help="frames per second stored in the page (default 50)")
+
     rd = sub.add_parser(
         "render",
         help="video of the plan (and its MuJoCo track beside it, if any): DIR/motion.mp4 and DIR/motion.gif",
@@ -221,6 +231,12 @@ def main(argv=None) -> int:
             return _cmd_render(args)
         if args.command == "plot":
             _write_plots(args.dir)
+            return 0
+        if args.command == "view":
+            from .viewer import write_viewer
+
+            path = write_viewer(args.dir, fps=args.fps)
+            print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
             return 0
     except PdircolError as exc:
         print(f"pdircol: error: {exc}", file=sys.stderr)
