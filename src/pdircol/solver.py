@@ -10,9 +10,9 @@ import sys
 import time
 from dataclasses import dataclass, field
 
-import cyipopt
 import numpy as np
 
+from . import ipopt_c
 from .transcription import Transcription
 
 DEFAULT_OPTIONS = {
@@ -22,7 +22,11 @@ DEFAULT_OPTIONS = {
     "acceptable_constr_viol_tol": 1e-7,
     "max_iter": 3000,
     "hessian_approximation": "limited-memory",
-    "limited_memory_max_history": 10,
+    # Measured over 5 start perturbations (1e-9) on the trot: median 59 iterations / 2.3 s with these two,
+    # 91 / 4.4 s with IPOPT's defaults (history 10, low-rank updates by extra back-solves); the jump is
+    # neutral (median 330 vs 292, spread 76-795 either way).
+    "limited_memory_max_history": 6,
+    "limited_memory_aug_solver": "extended",
     "mu_strategy": "adaptive",
     "linear_solver": "mumps",
     "print_level": 0,
@@ -156,7 +160,8 @@ def solve(tr: Transcription, y0: np.ndarray | None = None, options: dict | None 
     cb = _Problem(tr, y0, progress)
     opts = dict(DEFAULT_OPTIONS)
     opts.update(options or {})
-    nlp = cyipopt.Problem(n=tr.n, m=cb.m, problem_obj=cb, lb=tr.lb / cb.scale, ub=tr.ub / cb.scale,
+    # pdircol.ipopt_c.Problem (memcpy copies of the callback results) unless PDIRCOL_IPOPT=cyipopt or no libipopt
+    nlp = ipopt_c.problem_class()(n=tr.n, m=cb.m, problem_obj=cb, lb=tr.lb / cb.scale, ub=tr.ub / cb.scale,
                           cl=cb.cl, cu=cb.cu)  # fmt: skip
     cb.problem = nlp
     for k, v in opts.items():

@@ -1,0 +1,135 @@
+"""The ctypes binding of IPOPT's C interface (pdircol.ipopt_c) against the classic HS071 and against cyipopt."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pdircol import ipopt_c
+
+ROOT = Path(__file__).resolve().parents[1]
+
+pytestmark = pytest.mark.skipif(not ipopt_c.available(), reason="libipopt of cyipopt-wheels not found")
+
+
+class HS071:
+    """min x1 x4 (x1 + x2 + x3) + x3  s.t.  x1 x2 x3 x4 >= 25,  sum x_i^2 = 40,  1 <= x <= 5."""
+
+    def __init__(self):
+        self.iterates = []
+        self.nlp = None
+
+    def objective(self, x):
+        return x[0] * x[3] * np.sum(x[:3]) + x[2]
+
+    def gradient(self, x):
+        s = np.sum(x[:3])
+        return np.array([x[0] * x[3] + x[3] * s, x[0] * x[3], x[0] * x[3] + 1.0, x[0] * s])
+
+    def constraints(self, x):
+        return np.array([np.prod(x), x @ x])
+
+    def jacobianstructure(self):
+        return np.array([0, 0, 0, 0, 1, 1, 1, 1]), np.array([0, 1, 2, 3, 0, 1, 2, 3])
+
+    def jacobian(self, x):
+        return np.concatenate([np.prod(x) / x, 2 * x])
+
+    def intermediate(self, alg_mod, iter_count, *args):
+        it = self.nlp.get_current_iterate(scaled=False)
+        self.iterates.append(it["x"].copy())
+        return True
+
+
+def hs071(obj=None):
+    obj = obj or HS071()
+    nlp = ipopt_c.Problem(n=4, m=2, problem_obj=obj, lb=np.ones(4), ub=np.full(4, 5.0), cl=[25.0, 40.0],
+                          cu=[2e19, 40.0])  # fmt: skip
+    obj.nlp = nlp
+    for k, v in {"tol": 1e-10, "print_level": 0, "sb": "yes", "hessian_approximation": "limited-memory"}.items():
+        nlp.add_option(k, v)
+    return obj, nlp
+
+
+def test_hs071_solves_to_the_known_optimum():
+    obj, nlp = hs071()
+    x, info = nlp.solve([1.0, 5.0, 5.0, 1.0])
+    assert info["status"] == 0
+    np.testing.assert_allclose(info["obj_val"], 17.014017140224176, rtol=1e-6)
+    np.testing.assert_allclose(x, [1.0, 4.742999643, 3.821149978, 1.379408293], rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(info["g"], [25.0, 40.0], rtol=1e-6)
+    assert info["x"] is x and info["mult_g"].shape == (2,) and info["mult_x_L"].shape == (4,)
+    # the intermediate callback saw every iterate; the last one is the solution
+    assert len(obj.iterates) >= 5
+    np.testing.assert_allclose(obj.iterates[-1], x, rtol=1e-12)
+    with pytest.raises(RuntimeError):  # only during a solve
+        nlp.get_current_iterate()
+
+
+def test_options_dispatch():
+    _, nlp = hs071()
+    nlp.add_option("max_iter", 3)  # int option
+    nlp.add_option("acceptable_tol", 1)  # an int for a Number option is retried as a float
+    nlp.add_option(b"mu_strategy", b"adaptive")
+    with pytest.raises(TypeError):
+        nlp.add_option("no_such_option", 1.0)
+    with pytest.raises(TypeError):
+        nlp.add_option("max_iter", [3])
+    _, info = nlp.solve([1.0, 5.0, 5.0, 1.0])
+    assert info["status"] == -1  # Maximum_Iterations_Exceeded
+
+
+class Boom(Exception):
+    pass
+
+
+@pytest.mark.parametrize("where", ["objective", "gradient", "constraints", "jacobian", "intermediate"])
+def test_callback_exception_propagates(where):
+    class Failing(HS071):
+        calls = 0
+
+    def fail(self, *args):
+        Failing.calls += 1
+        if Failing.calls >= 2:
+            raise Boom(where)
+        return getattr(HS071, where)(self, *args)
+
+    setattr(Failing, where, fail)
+    _, nlp = hs071(Failing())
+    with pytest.raises(Boom, match=where):
+        nlp.solve([1.0, 5.0, 5.0, 1.0])
+    # the problem stays usable
+    Failing.calls = -(10**9)
+    x, info = nlp.solve([1.0, 5.0, 5.0, 1.0])
+    assert info["status"] == 0
+
+
+def test_trot_first_iterations_match_cyipopt(monkeypatch):
+    """Same library, same algorithm: 5 iterations through either binding give the same numbers."""
+    from pdircol.plan import build, solver_options
+    from pdircol.solver import solve
+    from pdircol.task import load_task
+
+    task = load_task(ROOT / "tasks" / "trot.toml")
+    _, tr = build(task)
+    y0 = tr.initial_guess()
+    res = {}
+    for backend in ("cyipopt", "c"):
+        monkeypatch.setenv("PDIRCOL_IPOPT", backend)
+        res[backend] = solve(tr, y0=y0, options=solver_options(task, {"max_iter": 5}), progress=False)
+    a, b = res["cyipopt"], res["c"]
+    assert a.status_code == b.status_code == -1
+    assert a.iterations == b.iterations == 5
+    np.testing.assert_allclose(b.y, a.y, rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(b.objective, a.objective, rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(b.constraint_violation, a.constraint_violation, rtol=1e-8)
+    assert a.timing["evaluations"] == b.timing["evaluations"]
+
+
+def test_backend_selection(monkeypatch):
+    import cyipopt
+
+    monkeypatch.setenv("PDIRCOL_IPOPT", "cyipopt")
+    assert ipopt_c.problem_class() is cyipopt.Problem
+    monkeypatch.delenv("PDIRCOL_IPOPT")
+    assert ipopt_c.problem_class() is ipopt_c.Problem
