@@ -590,13 +590,15 @@ class Transcription:
             drift.append((k, j, ktd))
             if not any(b.k_plus == k and j in b.landing for b in bs):  # post-impact: Jc v+ = 0 holds exactly
                 speed.append((k, j))
+        # per-axis boxes of half-width limit / sqrt(3): the Euclidean norm then stays within the limit
+        drift_box, speed_box = t.stance_drift / np.sqrt(3.0), t.stance_speed / np.sqrt(3.0)
         for moving in (True, False):  # touchdown at a later knot, or at the fixed first one (no derivative)
             sel = [(k, j, ktd) for k, j, ktd in drift if (ktd > 0) == moving]
             dk, dj, dtd = _int_columns(sel, 3)
             parts = [(s_cols[dk], lambda ev, dk=dk, dj=dj: ev["JK"][dk, dj])]
             if moving:
                 parts.append((s_cols[dtd], lambda ev, dtd=dtd, dj=dj: -ev["JK"][dtd, dj]))
-            add("stance_drift", [(6, k, j, 0) for k, j, _ in sel], 3, -t.stance_drift, t.stance_drift,
+            add("stance_drift", [(6, k, j, 0) for k, j, _ in sel], 3, -drift_box, drift_box,
                 lambda ev, dk=dk, dj=dj, dtd=dtd: ev["pK"][dk, dj] - ev["pK"][dtd, dj], parts)  # fmt: skip
         sk, sj = _int_columns(speed, 2)
         self._speed_mask = np.zeros((K, r.nfeet), dtype=bool)  # where FootKinematics needs d vel / ds
@@ -607,7 +609,7 @@ class Transcription:
             add("touchdown_speed", [(2, bi, 5, j) for bi, j in guards], 2, -vt, vt,
                 lambda ev: ev["velK"][gk, gj, :2],
                 [(s_cols[gk], lambda ev: ev["WsK"][gk, gj, :2]), (v_cols[gk], lambda ev: ev["WvK"][gk, gj, :2])])
-        add("stance_speed", [(6, k, j, 1) for k, j in speed], 3, -t.stance_speed, t.stance_speed,
+        add("stance_speed", [(6, k, j, 1) for k, j in speed], 3, -speed_box, speed_box,
             lambda ev: ev["velK"][sk, sj],
             [(s_cols[sk], lambda ev: ev["WsK"][sk, sj]), (v_cols[sk], lambda ev: ev["WvK"][sk, sj])])  # fmt: skip
         # 7. swing clearance at the middle knot of each swing phase
