@@ -111,7 +111,9 @@ class WholeBodyController:
         M = mass_matrix(r, q)
         P = projector(constraint_jacobian(r, q, contact)) if np.any(contact) else np.eye(r.nv)
         PST = P @ self.S.T
-        return np.linalg.pinv(PST, rcond=1e-8) @ (P @ M @ self.xi(q, v, q_ref, v_ref))
+        # Directions of P S^T weaker than 1e-6 of the strongest are dropped: near-singular legs (a stretched
+        # knee) would otherwise turn a small error into thousands of Nm.
+        return np.linalg.pinv(PST, rcond=1e-6) @ (P @ M @ self.xi(q, v, q_ref, v_ref))
 
     def high_rate(self, t: float, q, v, ref=None):
         """The 250 Hz part: ``(u*, phi)`` at time ``t`` (``ref``: ``self.ref.at(t)`` if already known)."""

@@ -91,6 +91,7 @@ def simulate(robot: Robot, ref: PlanReference, opts: TrackOptions, tau_limit=Non
     if tau_limit is not None:
         lim = np.broadcast_to(np.asarray(tau_limit, dtype=float), (robot.nu,))
         model.actuator_ctrlrange[sim.act_of_joint] = np.stack([-lim, lim], axis=1)
+    lim = np.broadcast_to(np.asarray(robot.tau_limit if tau_limit is None else tau_limit, dtype=float), (robot.nu,))
     data = mujoco.MjData(model)
     ctrl = WholeBodyController(robot, ref, opts.gains, feedback=opts.feedback)
     rng = np.random.default_rng(opts.seed)
@@ -131,7 +132,7 @@ def simulate(robot: Robot, ref: PlanReference, opts: TrackOptions, tau_limit=Non
         if step % every == 0:
             u, phi = ctrl.high_rate(t, qm, vm, ref_t)
         pd = ctrl.joint_pd(t, qm, vm, ref_t)
-        tau = u + phi + pd
+        tau = np.clip(u + phi + pd, -lim, lim)  # the actuators saturate at the torque limits
         sim.apply_torque(data, tau)
         data.xfrc_applied[:] = 0.0
         if push is not None and push_window[0] <= t < push_window[1]:
@@ -183,7 +184,7 @@ def simulate(robot: Robot, ref: PlanReference, opts: TrackOptions, tau_limit=Non
         slide=np.array(rows["slide"]),
     )  # fmt: skip
     sim_time = log.t[-1] + 1.0 / CONTROL_RATE_HZ if len(log.t) else 0.0
-    metrics = track_metrics(log, fell)
+    metrics = track_metrics(log, fell, lim)
     metrics["realtime_factor"] = float(sim_time / max(wall, 1e-9))
     metrics["wall_time_s"] = wall
     metrics["simulated_time_s"] = float(sim_time)
@@ -214,11 +215,12 @@ def foot_roll(log: TrackLog) -> float:
     return worst
 
 
-def track_metrics(log: TrackLog, fell: bool) -> dict:
-    """The numbers of ``track.json``."""
+def track_metrics(log: TrackLog, fell: bool, tau_limit=None) -> dict:
+    """The numbers of ``track.json`` (``tau_abs_max``: applied, i.e. after saturation at ``tau_limit``)."""
     pos_err = np.linalg.norm(log.q[:, :3] - log.q_ref[:, :3], axis=1)
     rot_err = np.array([_rot_err_deg(q, qr) for q, qr in zip(log.q, log.q_ref, strict=True)])
-    tau = log.tau_ff + log.tau_fb + log.tau_pd
+    commanded = log.tau_ff + log.tau_fb + log.tau_pd
+    tau = commanded if tau_limit is None else np.clip(commanded, -tau_limit, tau_limit)
     return {
         "fell": bool(fell),
         "base_pos_err_final_m": float(pos_err[-1]),
@@ -228,6 +230,8 @@ def track_metrics(log: TrackLog, fell: bool) -> dict:
         "foot_slip_max_m": foot_slip(log),
         "foot_frame_motion_max_m": foot_roll(log),
         "tau_abs_max": float(np.abs(tau).max()),
+        "tau_commanded_abs_max": float(np.abs(commanded).max()),
+        "tau_saturated_fraction": float(np.mean(np.abs(commanded) > tau + 1e-9)),
         "tau_feedback_abs_max": float(np.abs(log.tau_fb).max()),
         "tau_pd_abs_max": float(np.abs(log.tau_pd).max()),
     }
