@@ -114,7 +114,8 @@ def _fmt(x, spec=".3g"):
 
 
 def _steps(r):
-    return f"{r['feet_step_x_min']:.3f}-{r['feet_step_x_max']:.3f}"
+    lo, hi = r["feet_step_x_min"] + 0.0, r["feet_step_x_max"] + 0.0  # + 0.0: no "-0.000"
+    return f"{lo:.3f}" if abs(hi - lo) < 5e-4 else f"{lo:.3f} to {hi:.3f}"
 
 
 def _track_cell(r):
@@ -158,7 +159,7 @@ def markdown(rows: dict) -> str:
                    f"{r['iterations']} | {_fmt(r['converged'])} | "
                    f"{_track_cell(r)} |")  # fmt: skip
     out += ["", "**Beyond the paper** (gaits and other robots; each robot with its own limits)", "",
-            "| task | robot | nodes | phases | feet step x m (min-max) | solve s | iterations | converged | "
+            "| task | robot | nodes | phases | feet step x m | solve s | iterations | converged | "
             "MuJoCo track |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for name in BEYOND:
         r = rows.get(name)
