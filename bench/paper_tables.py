@@ -114,7 +114,7 @@ def _fmt(x, spec=".3g"):
 
 
 def _steps(r):
-    lo, hi = r["feet_step_x_min"] + 0.0, r["feet_step_x_max"] + 0.0  # + 0.0: no "-0.000"
+    lo, hi = (round(r[k], 3) + 0.0 for k in ("feet_step_x_min", "feet_step_x_max"))  # + 0.0: no "-0.000"
     return f"{lo:.3f}" if abs(hi - lo) < 5e-4 else f"{lo:.3f} to {hi:.3f}"
 
 
@@ -124,50 +124,49 @@ def _track_cell(r):
     return ("FELL" if r["tracked_fell"] else "ok") + f", {100 * r['tracked_err_final_m']:.1f} cm"
 
 
+def _table(title: str, header: list[str], names, rows: dict, cells) -> list[str]:
+    """A titled markdown table: one line per task of ``names`` that was run, ``cells(name, row)`` its cells."""
+    out = ["", title, "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    out += ["| " + " | ".join(str(c) for c in [n, *cells(n, rows[n])]) + " |" for n in names if n in rows]
+    return out
+
+
 def markdown(rows: dict) -> str:
-    out = ["**Table I** (paper: SNOPT on the authors' machine; ours: IPOPT on this 2-core machine)", "",
-           "| motion | nodes | phases | contact sequence | solve s (paper) | solve s (ours) | iterations (paper) | "
-           "iterations (ours) | motion s (paper) | motion s (ours) | feet step x m | MuJoCo track |",
-           "|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
-    for name, p in PAPER_TABLE_I.items():
-        r = rows.get(name)
-        if r is None:
-            continue
-        out.append(f"| {name} | {r['nodes']} | {r['phases']} | {r['contacts']} | {p['solve_s']} | "
-                   f"{_fmt(r['solve_s'])} | {p['iterations']} | {r['iterations']} | {p['motion_s']} | "
-                   f"{_fmt(r['motion_s'])} | {_steps(r)} | {_track_cell(r)} |")  # fmt: skip
-    out += ["", "**Table II** (trots)", "",
-            "| trot | nodes | phases | x_min m | max base speed m/s (paper) | (ours) | motion s (paper) | (ours) | "
-            "feet step x m | solve s | MuJoCo track |", "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
-    for name, p in PAPER_TABLE_II.items():
-        r = rows.get(name)
-        if r is None:
-            continue
-        out.append(f"| {name} | {r['nodes']} | {r['phases']} | {p['x_min']:.2f} | {p['v_max']} | {_fmt(r['v_max'])} | "
-                   f"{p['motion_s']} | {_fmt(r['motion_s'])} | {_steps(r)} | {_fmt(r['solve_s'])} | "
-                   f"{_track_cell(r)} |")  # fmt: skip
-    out += ["", "**Jumps** (paper section VI.A.3; no timings in the paper)", "",
-            "| jump | final x, y m, yaw deg | flight s | base yaw in flight deg | footprint turned deg | solve s | "
-            "iterations | converged | MuJoCo track |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
-    for name in JUMPS:
-        r = rows.get(name)
-        if r is None:
-            continue
-        out.append(f"| {name} | {r['x_final']:.3f}, {r['y_final']:.3f}, {r['yaw_final_deg']:.1f} | "
-                   f"{_fmt(r['flight_s'])} | {r['yaw_turned_in_flight_deg']:.1f} | {r['footprint_yaw_deg']:.1f} | "
-                   f"{_fmt(r['solve_s'])} | "
-                   f"{r['iterations']} | {_fmt(r['converged'])} | "
-                   f"{_track_cell(r)} |")  # fmt: skip
-    out += ["", "**Beyond the paper** (gaits and other robots; each robot with its own limits)", "",
-            "| task | robot | nodes | phases | feet step x m | solve s | iterations | converged | "
-            "MuJoCo track |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
-    for name in BEYOND:
-        r = rows.get(name)
-        if r is None:
-            continue
-        out.append(f"| {name} | {r['robot']} | {r['nodes']} | {r['phases']} | {_steps(r)} | {_fmt(r['solve_s'])} | "
-                   f"{r['iterations']} | {_fmt(r['converged'])} | {_track_cell(r)} |")  # fmt: skip
-    return "\n".join(out) + "\n"
+    t1 = _table(
+        "**Table I** (paper: SNOPT on the authors' machine; ours: IPOPT on this 2-core machine)",
+        ["motion", "nodes", "phases", "contact sequence", "solve s (paper)", "solve s (ours)", "iterations (paper)",
+         "iterations (ours)", "motion s (paper)", "motion s (ours)", "feet step x m", "MuJoCo track"],
+        PAPER_TABLE_I, rows,
+        lambda n, r: [r["nodes"], r["phases"], r["contacts"], PAPER_TABLE_I[n]["solve_s"], _fmt(r["solve_s"]),
+                      PAPER_TABLE_I[n]["iterations"], r["iterations"], PAPER_TABLE_I[n]["motion_s"],
+                      _fmt(r["motion_s"]), _steps(r), _track_cell(r)],
+    )  # fmt: skip
+    t2 = _table(
+        "**Table II** (trots)",
+        ["trot", "nodes", "phases", "x_min m", "max base speed m/s (paper)", "(ours)", "motion s (paper)", "(ours)",
+         "feet step x m", "solve s", "MuJoCo track"],
+        PAPER_TABLE_II, rows,
+        lambda n, r: [r["nodes"], r["phases"], f"{PAPER_TABLE_II[n]['x_min']:.2f}", PAPER_TABLE_II[n]["v_max"],
+                      _fmt(r["v_max"]), PAPER_TABLE_II[n]["motion_s"], _fmt(r["motion_s"]), _steps(r),
+                      _fmt(r["solve_s"]), _track_cell(r)],
+    )  # fmt: skip
+    t3 = _table(
+        "**Jumps** (paper section VI.A.3; no timings in the paper)",
+        ["jump", "final x, y m, yaw deg", "flight s", "base yaw in flight deg", "footprint turned deg", "solve s",
+         "iterations", "converged", "MuJoCo track"],
+        JUMPS, rows,
+        lambda n, r: [f"{r['x_final']:.3f}, {r['y_final']:.3f}, {r['yaw_final_deg']:.1f}", _fmt(r["flight_s"]),
+                      f"{r['yaw_turned_in_flight_deg']:.1f}", f"{r['footprint_yaw_deg']:.1f}", _fmt(r["solve_s"]),
+                      r["iterations"], _fmt(r["converged"]), _track_cell(r)],
+    )  # fmt: skip
+    t4 = _table(
+        "**Beyond the paper** (gaits and other robots; each robot with its own limits)",
+        ["task", "robot", "nodes", "phases", "feet step x m", "solve s", "iterations", "converged", "MuJoCo track"],
+        BEYOND, rows,
+        lambda n, r: [r["robot"], r["nodes"], r["phases"], _steps(r), _fmt(r["solve_s"]), r["iterations"],
+                      _fmt(r["converged"]), _track_cell(r)],
+    )  # fmt: skip
+    return "\n".join((t1 + t2 + t3 + t4)[1:]) + "\n"
 
 
 def main():

@@ -42,43 +42,45 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument("--tol", type=float, help="IPOPT tolerance (overrides solver.tol)")
     pl.add_argument("--max-iter", type=int, help="IPOPT iteration limit (overrides solver.max_iter)")
     pl.add_argument("--ipopt", action="append", default=[], metavar="KEY=VALUE", help="any IPOPT option, repeatable")
-
     pl.add_argument("--plots", action="store_true", help="also write DIR/plots/*.png (as 'pdircol plot DIR')")
 
-    pt = sub.add_parser(
+    def run_dir_command(name, **kw):
+        """A sub-command working on a plan directory (``DIR`` with ``trajectory.npz``)."""
+        c = sub.add_parser(name, **kw)
+        c.add_argument("dir", help="a plan directory (with trajectory.npz), e.g. runs/trot")
+        return c
+
+    run_dir_command(
         "plot",
         help="figures of a plan (and its MuJoCo track, if any) into DIR/plots/*.png",
         description="Ground reaction forces (paper Fig. 3), base pose planned vs tracked (Fig. 4), foot positions "
         "(Fig. 5), joint torques with limits, acceleration-constraint violation eta (Fig. 7), stance-foot speed "
         "(Fig. 8) and friction-cone usage; phases shaded by contact set.",
     )
-    pt.add_argument("dir", help="a plan directory (with trajectory.npz), e.g. runs/trot")
 
-    vw = sub.add_parser(
+    vw = run_dir_command(
         "view",
         help="write DIR/motion.html: a self-contained page that plays the motion in 3D (and the track, if any)",
         description="Write DIR/motion.html, one self-contained HTML file (no server, no network access) that plays "
         "the plan in 3D with the robot's meshes, contact feet and ground reaction forces, and the MuJoCo-tracked "
         "motion as a semi-transparent copy when DIR/track.npz exists. Open it in any browser with WebGL2.",
     )
-    vw.add_argument("dir", help="a plan directory (with trajectory.npz), e.g. runs/trot")
     vw.add_argument("--fps", type=float, default=50.0, help="frames per second stored in the page (default 50)")
 
-    rd = sub.add_parser(
+    rd = run_dir_command(
         "render",
         help="video of the plan (and its MuJoCo track beside it, if any): DIR/motion.mp4 and DIR/motion.gif",
         description="Render the plan kinematically with the robot's meshes in MuJoCo, offscreen (EGL or OSMesa, "
         "no display needed), camera following the base, planned stance feet marked red; with DIR/track.npz the "
         "tracked simulation is rendered beside it. Real time by default.",
     )
-    rd.add_argument("dir", help="a plan directory (with trajectory.npz), e.g. runs/trot")
     rd.add_argument("--fps", type=int, default=30, help="frames per second (default 30)")
     rd.add_argument("--size", default="640x480", metavar="WxH", help="frame size of one view (default 640x480)")
     rd.add_argument("--speed", type=float, default=1.0, help="playback speed, 0.25 = slow motion (default 1)")
     rd.add_argument("--no-gif", action="store_true", help="skip motion.gif")
     rd.add_argument("--quiet", "-q", action="store_true", help="no progress output")
 
-    tr = sub.add_parser(
+    tr = run_dir_command(
         "track",
         help="execute DIR/trajectory.npz in MuJoCo under the whole-body controller; write DIR/track.json + .png",
         description="Simulate the plan in MuJoCo (model built from the robot's URDF) under the whole-body "
@@ -88,7 +90,6 @@ def _parser() -> argparse.ArgumentParser:
         epilog=TRACK_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    tr.add_argument("dir", help="a plan directory (with trajectory.npz), e.g. runs/trot")
     tr.add_argument("--mass-scale", type=float, default=1.0, help="scale every mass and inertia in the simulator")
     tr.add_argument("--friction", type=float, default=1.0, help="simulator friction coefficient (default 1.0)")
     tr.add_argument("--push", metavar="F:AXIS:MS", help="push the base with F newtons along x|y|z for MS ms, "
@@ -154,23 +155,10 @@ def _cmd_plan(args) -> int:
 
 
 def _write_plots(run_dir) -> list:
-    import json
+    from .plots import write_plots
 
-    import numpy as np
-
-    from .plots import plot_plan
-    from .track import robot_of_plan
-
-    d = Path(run_dir)
-    if not (d / "trajectory.npz").is_file():
-        raise PdircolError(f"DIR: no trajectory.npz in '{run_dir}'; run 'pdircol plan TASK --out {run_dir}' first")
-    robot, _ = robot_of_plan(d / "trajectory.npz")
-    mu = 0.4
-    if (d / "report.json").is_file():
-        mu = json.loads((d / "report.json").read_text()).get("friction", mu)
-    log = np.load(d / "track.npz") if (d / "track.npz").is_file() else None
-    paths = plot_plan(d, robot, mu=mu, track_log=log)
-    print(f"wrote {len(paths)} figures to {d / 'plots'}: " + ", ".join(p.name for p in paths))
+    paths = write_plots(run_dir)
+    print(f"wrote {len(paths)} figures to {paths[0].parent}: " + ", ".join(p.name for p in paths))
     return paths
 
 

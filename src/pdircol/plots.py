@@ -20,7 +20,7 @@ def _rpy_deg(Q: np.ndarray) -> np.ndarray:
     return np.degrees(np.unwrap(out, axis=0))
 
 
-def shade_phases(ax, t, contact, feet):
+def shade_phases(ax, t, contact):
     """Shade the time axis by planned contact set (one colour per distinct set), label it once."""
     keys = ["".join("1" if c else "0" for c in row) for row in contact]
     colours = {}
@@ -45,7 +45,7 @@ def plot_tracking(log, robot, path, title: str = "") -> None:
     for i, name in enumerate("xyz"):
         ax.plot(t, log.q_ref[:, i], f"C{i}--", lw=1.2, label=f"{name} plan")
         ax.plot(t, log.q[:, i], f"C{i}-", lw=1.5, label=f"{name} executed")
-    shade_phases(ax, t, log.planned_contact, robot.feet)
+    shade_phases(ax, t, log.planned_contact)
     ax.set(xlabel="time [s]", ylabel="base position [m]", title="base position (plan dashed)")
     ax.legend(ncol=3, fontsize=8)
     ax = axes[0, 1]
@@ -53,7 +53,7 @@ def plot_tracking(log, robot, path, title: str = "") -> None:
     for i, name in enumerate(("roll", "pitch", "yaw")):
         ax.plot(t, rr[:, i], f"C{i}--", lw=1.2, label=f"{name} plan")
         ax.plot(t, re[:, i], f"C{i}-", lw=1.5, label=f"{name} executed")
-    shade_phases(ax, t, log.planned_contact, robot.feet)
+    shade_phases(ax, t, log.planned_contact)
     ax.set(xlabel="time [s]", ylabel="base orientation [deg]", title="base orientation (plan dashed)")
     ax.legend(ncol=3, fontsize=8)
     names = robot.joint_names
@@ -63,7 +63,7 @@ def plot_tracking(log, robot, path, title: str = "") -> None:
         for c, i in enumerate(idx):
             ax.plot(t, log.tau_ff[:, i], f"C{c}-", lw=1.5, label=f"{names[i]} feed-forward u*")
             ax.plot(t, log.tau_fb[:, i] + log.tau_pd[:, i], f"C{c}:", lw=1.5, label=f"{names[i]} feedback")
-        shade_phases(ax, t, log.planned_contact, robot.feet)
+        shade_phases(ax, t, log.planned_contact)
         ax.set(xlabel="time [s]", ylabel="torque [Nm]", title=f"{leg}: feed-forward vs feedback (eq. 30 + joint PD)")
         ax.legend(ncol=2, fontsize=7)
     if title:
@@ -72,12 +72,17 @@ def plot_tracking(log, robot, path, title: str = "") -> None:
     plt.close(fig)
 
 
-def _two_legs(robot):
-    """A front and a hind leg (by joint-name prefix), falling back to the first two groups of three joints."""
-    names = robot.joint_names
+def _legs(robot) -> dict:
+    """Joint indices per leg, grouped by joint-name prefix (``lf_haa_joint`` -> ``lf``)."""
     groups = {}
-    for i, n in enumerate(names):
+    for i, n in enumerate(robot.joint_names):
         groups.setdefault(n.split("_")[0], []).append(i)
+    return groups
+
+
+def _two_legs(robot):
+    """A front and a hind leg (by joint-name prefix), falling back to the first and last group."""
+    groups = _legs(robot)
     keys = list(groups)
     front = next((k for k in keys if k.lower().startswith(("lf", "fl"))), keys[0])
     hind = next((k for k in keys if k.lower().startswith(("rh", "rr", "hr"))), keys[-1])
@@ -108,7 +113,7 @@ COLOUR_NAMES = ["blue", "orange", "green", "red", "purple", "brown", "pink", "gr
 def _finish(fig, ax_list, t, contact, path, title):
     colours = {}
     for ax in ax_list:
-        colours = shade_phases(ax, t, contact, None)
+        colours = shade_phases(ax, t, contact)
         ax.grid(alpha=0.3)
     key = ", ".join(f"{k} {COLOUR_NAMES[int(c[1:])]}" for k, c in colours.items())
     fig.suptitle(f"{title}\nbackground: contact set ({key})", fontsize=10)
@@ -180,9 +185,7 @@ def plot_plan(run_dir, robot, mu: float = 0.4, track_log=None) -> list:
 
     # joint torques with limits
     names = robot.joint_names
-    groups = {}
-    for i, n in enumerate(names):
-        groups.setdefault(n.split("_")[0], []).append(i)
+    groups = _legs(robot)
     fig, axes = plt.subplots(len(groups), 1, figsize=(10, 2.1 * len(groups)), sharex=True, constrained_layout=True)
     for ax, (leg, idx) in zip(np.atleast_1d(axes), groups.items(), strict=True):
         for c, i in enumerate(idx):
@@ -226,3 +229,19 @@ def plot_plan(run_dir, robot, mu: float = 0.4, track_log=None) -> list:
     paths.append(outd / "friction.png")
     _finish(fig, [ax], t, contact, paths[-1], f"{name}: friction-cone usage of the stance feet")
     return paths
+
+
+def write_plots(run_dir) -> list:
+    """``pdircol plot DIR``: the plan figures, with the MuJoCo track when ``DIR/track.npz`` exists."""
+    import json
+
+    from .trajectory import plan_file, robot_of_plan
+
+    npz = plan_file(run_dir)
+    d = npz.parent
+    robot, _ = robot_of_plan(npz)
+    mu = 0.4  # the default of the task files, for plans written before report.json recorded it
+    if (d / "report.json").is_file():
+        mu = json.loads((d / "report.json").read_text()).get("friction", mu)
+    log = np.load(d / "track.npz") if (d / "track.npz").is_file() else None
+    return plot_plan(d, robot, mu=mu, track_log=log)

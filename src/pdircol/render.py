@@ -33,8 +33,7 @@ def _renderer(model, height, width):
 
 def _sample(t_src, q_src, times):
     """Configurations at ``times`` (nearest earlier sample; the sources are at 250 Hz)."""
-    idx = np.clip(np.searchsorted(t_src, times, side="right") - 1, 0, len(t_src) - 1)
-    return q_src[idx], idx
+    return q_src[np.clip(np.searchsorted(t_src, times, side="right") - 1, 0, len(t_src) - 1)]
 
 
 def _label(img, text):
@@ -64,12 +63,10 @@ def render_motion(run_dir, fps: int = 30, size: tuple[int, int] = (640, 480), sp
     import mujoco
 
     from .simulation_model import build_sim_model
-    from .track import robot_of_plan
+    from .trajectory import plan_file, robot_of_plan
 
-    d = Path(run_dir)
-    npz = d / "trajectory.npz"
-    if not npz.is_file():
-        raise PdircolError(f"DIR: no trajectory.npz in '{run_dir}'; run 'pdircol plan TASK --out {run_dir}' first")
+    npz = plan_file(run_dir)
+    d = npz.parent
     if fps <= 0 or speed <= 0 or min(size) < 16:
         raise PdircolError("render: --fps and --speed must be > 0 and --size at least 16x16")
     z = np.load(npz)
@@ -99,7 +96,7 @@ def render_motion(run_dir, fps: int = 30, size: tuple[int, int] = (640, 480), sp
     contact = z["contact_dense"]
     for i, tt in enumerate(times):
         row = []
-        for (label, _, _), (qs, _idx) in zip(tracks, per_track, strict=True):
+        for (label, _, _), qs in zip(tracks, per_track, strict=True):
             q = qs[i]
             qpos, _ = sim.to_mujoco(q, np.zeros(robot.nv))
             data.qpos[:] = qpos

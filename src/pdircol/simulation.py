@@ -88,14 +88,12 @@ def simulate(robot: Robot, ref: PlanReference, opts: TrackOptions, tau_limit=Non
     """Run the plan in MuJoCo; returns ``(TrackLog, metrics dict)``."""
     sim = build_sim_model(robot, friction=opts.friction, timestep=1.0 / PD_RATE_HZ, mass_scale=opts.mass_scale)
     model = sim.model
-    if tau_limit is not None:
-        lim = np.broadcast_to(np.asarray(tau_limit, dtype=float), (robot.nu,))
-        model.actuator_ctrlrange[sim.act_of_joint] = np.stack([-lim, lim], axis=1)
     lim = np.broadcast_to(np.asarray(robot.tau_limit if tau_limit is None else tau_limit, dtype=float), (robot.nu,))
+    model.actuator_ctrlrange[sim.act_of_joint] = np.stack([-lim, lim], axis=1)
     data = mujoco.MjData(model)
     ctrl = WholeBodyController(robot, ref, opts.gains, feedback=opts.feedback)
     rng = np.random.default_rng(opts.seed)
-    q0, v0, _, _ = ref.at(0.0)
+    q0 = ref.at(0.0)[0]
     sim.set_state(data, q0, np.zeros(robot.nv))
     T = ref.duration + opts.hold
     n_steps = int(round(T * PD_RATE_HZ))

@@ -3,32 +3,14 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
-import numpy as np
-
 from .controller import PlanReference
-from .errors import PdircolError
-from .robot import load_robot
 from .simulation import TrackOptions, save_log, simulate
-from .trajectory import write_json
-
-
-def robot_of_plan(npz_path):
-    """The robot a ``trajectory.npz`` was planned for (name/URDF, feet, torque limits as planned)."""
-    z = np.load(npz_path)
-    spec = str(z["robot"])
-    feet = [str(f) for f in z["feet"]]
-    tau_limit = z["tau_limit"] if "tau_limit" in z.files else None
-    return load_robot(spec, feet, torque_limit=tau_limit), tau_limit
+from .trajectory import plan_file, robot_of_plan, write_json
 
 
 def track(run_dir, opts: TrackOptions, progress: bool = True, plot: bool = True) -> dict:
     """Simulate the plan in ``run_dir`` under the controller; returns the ``track.json`` dictionary."""
-    d = Path(run_dir)
-    npz = d / "trajectory.npz" if d.is_dir() else d
-    if not npz.is_file():
-        raise PdircolError(f"DIR: no trajectory.npz in '{run_dir}'; run 'pdircol plan TASK --out {run_dir}' first")
+    npz = plan_file(run_dir)
     d = npz.parent
     robot, tau_limit = robot_of_plan(npz)
     ref = PlanReference.from_npz(npz)

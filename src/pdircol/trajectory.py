@@ -17,7 +17,8 @@ import pinocchio as pin
 from . import projected
 from .coordinates import from_pinocchio, to_pinocchio
 from .dynamics import PhaseDynamics
-from .robot import Robot
+from .errors import PdircolError
+from .robot import Robot, load_robot
 
 DENSE_RATE_HZ = 250.0
 
@@ -286,3 +287,20 @@ def write_json(path, obj):
         raise TypeError(type(o))
 
     Path(path).write_text(json.dumps(obj, indent=2, default=default, allow_nan=True) + "\n")
+
+
+def plan_file(run_dir) -> Path:
+    """``run_dir/trajectory.npz`` (or ``run_dir`` itself if it is that file); a clear error when missing."""
+    d = Path(run_dir)
+    npz = d if d.is_file() else d / "trajectory.npz"
+    if not npz.is_file():
+        raise PdircolError(f"DIR: no trajectory.npz in '{run_dir}'; run 'pdircol plan TASK --out {run_dir}' first")
+    return npz
+
+
+def robot_of_plan(npz_path):
+    """The robot a ``trajectory.npz`` was planned for (name/URDF, feet, torque limits as planned), and those
+    limits (``None`` for files written before they were stored)."""
+    z = np.load(npz_path)
+    tau_limit = z["tau_limit"] if "tau_limit" in z.files else None
+    return load_robot(str(z["robot"]), [str(f) for f in z["feet"]], torque_limit=tau_limit), tau_limit

@@ -34,7 +34,7 @@ import numpy as np
 
 from .coordinates import base_rates, from_pinocchio, to_pinocchio_batch
 from .dynamics import FootKinematics, ImpactMap, PhaseDynamics
-from .guess import base_path, kinematic_guess, knot_times
+from .guess import kinematic_guess
 from .robot import Robot
 from .task import Task
 
@@ -226,12 +226,6 @@ class Transcription:
     def v_idx(self, k):
         return np.arange(k * self.nw + self.nv, k * self.nw + self.nx)
 
-    def w_idx(self, k):
-        return np.arange(k * self.nw, (k + 1) * self.nw)
-
-    def dt_idx(self, i):
-        return self.K * self.nw + i
-
     def split(self, y):
         W = y[: self.K * self.nw].reshape(self.K, self.nw)
         return W[:, : self.nv], W[:, self.nv : self.nx], W[:, self.nx :], y[self.K * self.nw :]
@@ -313,11 +307,8 @@ class Transcription:
         return np.clip(self.s_stand, self.lb[sf], self.ub[sf])
 
     # initial guess ----------------------------------------------------------------------------------
-    def initial_guess(self, kind: str = "kinematic") -> np.ndarray:
-        """Default start (:mod:`pdircol.guess`): feet on footholds, joints by IK, quasi-static torques.
-
-        ``kind="simple"`` is the older guess (base interpolated, joints standing), kept for comparison.
-        """
+    def initial_guess(self) -> np.ndarray:
+        """Default start (:mod:`pdircol.guess`): feet on footholds, joints by IK, quasi-static torques."""
         t = self.task
         dt = float(t.guess.get("dt", 0.05))
         dts = np.clip(np.full(self.M, dt), self.lb[self.K * self.nw :], self.ub[self.K * self.nw :])
@@ -325,20 +316,7 @@ class Transcription:
             lo = max(t.phase_duration[0], t.flight_duration[0] if not any(t.contacts[p]) else 0.0)
             if len(iv) and dts[iv].sum() < lo:
                 dts[iv] = np.minimum(lo / len(iv) * 1.05, self.ub[self.K * self.nw + iv])
-        if kind == "kinematic":
-            return np.clip(kinematic_guess(self, dts), self.lb, self.ub)
-        kt = knot_times(self, dts)
-        base = base_path(self, kt)
-        tau0 = self.robot.standing_torque()
-        tau0 = np.clip(tau0, -0.95 * self.robot.tau_limit, 0.95 * self.robot.tau_limit)
-        y = np.zeros(self.n)
-        S, V, U, DT = self.split(y)
-        S[:] = self.s_stand
-        S[:, :6] = base
-        U[:] = tau0
-        DT[:] = dts
-        y = np.concatenate([np.concatenate([S, V, U], axis=1).ravel(), DT])
-        return np.clip(y, self.lb, self.ub)
+        return np.clip(kinematic_guess(self, dts), self.lb, self.ub)
 
     # evaluation -------------------------------------------------------------------------------------
     def _evaluate(self, y, derivatives):

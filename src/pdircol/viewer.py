@@ -168,12 +168,9 @@ def _b64(a: np.ndarray, dtype) -> str:
 
 def write_viewer(run_dir, fps: float = 50, max_triangles: int = 60000) -> Path:
     """Write ``run_dir/motion.html`` (plan, and MuJoCo track if ``track.npz`` exists); return its path."""
-    from .track import robot_of_plan
+    from .trajectory import plan_file, robot_of_plan
 
-    d = Path(run_dir)
-    npz = d if d.is_file() else d / "trajectory.npz"
-    if not npz.is_file():
-        raise PdircolError(f"DIR: no trajectory.npz in '{run_dir}'; run 'pdircol plan TASK --out {run_dir}' first")
+    npz = plan_file(run_dir)
     if not fps > 0:
         raise PdircolError(f"--fps: must be > 0, got {fps}")
     d = npz.parent
