@@ -61,6 +61,8 @@ def run(name: str, runs: Path) -> dict:
         "yaw_turned_in_flight_deg": _yaw_in_flight(dense),
         "footprint_yaw_deg": _footprint_yaw(res.robot, dense["q"]),
         "robot": task.robot,
+        "rollout_position_m": rep["checks"]["rollout_position_error_max_m"],
+        "rollout_velocity_m_s": rep["checks"]["rollout_velocity_error_max_m_s"],
     }  # fmt: skip
     if rep["converged"]:
         m = track(out, TrackOptions(), progress=False, plot=True)
@@ -118,6 +120,12 @@ def _steps(r):
     return f"{lo:.3f}" if abs(hi - lo) < 5e-4 else f"{lo:.3f} to {hi:.3f}"
 
 
+def _rollout_cell(r):
+    """Executability: the plan's torques integrated from each knot, error at the next (planner issue: <= 5 mm,
+    0.05 m/s)."""
+    return f"{1e3 * r['rollout_position_m']:.2f} mm / {r['rollout_velocity_m_s']:.3f} m/s"
+
+
 def _track_cell(r):
     if "tracked_fell" not in r:
         return "not run"
@@ -135,36 +143,38 @@ def markdown(rows: dict) -> str:
     t1 = _table(
         "**Table I** (paper: SNOPT on the authors' machine; ours: IPOPT on this 2-core machine)",
         ["motion", "nodes", "phases", "contact sequence", "solve s (paper)", "solve s (ours)", "iterations (paper)",
-         "iterations (ours)", "motion s (paper)", "motion s (ours)", "feet step x m", "MuJoCo track"],
+         "iterations (ours)", "motion s (paper)", "motion s (ours)", "feet step x m", "rollout pos / vel",
+         "MuJoCo track"],
         PAPER_TABLE_I, rows,
         lambda n, r: [r["nodes"], r["phases"], r["contacts"], PAPER_TABLE_I[n]["solve_s"], _fmt(r["solve_s"]),
                       PAPER_TABLE_I[n]["iterations"], r["iterations"], PAPER_TABLE_I[n]["motion_s"],
-                      _fmt(r["motion_s"]), _steps(r), _track_cell(r)],
+                      _fmt(r["motion_s"]), _steps(r), _rollout_cell(r), _track_cell(r)],
     )  # fmt: skip
     t2 = _table(
         "**Table II** (trots)",
         ["trot", "nodes", "phases", "x_min m", "max base speed m/s (paper)", "(ours)", "motion s (paper)", "(ours)",
-         "feet step x m", "solve s", "MuJoCo track"],
+         "feet step x m", "solve s", "rollout pos / vel", "MuJoCo track"],
         PAPER_TABLE_II, rows,
         lambda n, r: [r["nodes"], r["phases"], f"{PAPER_TABLE_II[n]['x_min']:.2f}", PAPER_TABLE_II[n]["v_max"],
                       _fmt(r["v_max"]), PAPER_TABLE_II[n]["motion_s"], _fmt(r["motion_s"]), _steps(r),
-                      _fmt(r["solve_s"]), _track_cell(r)],
+                      _fmt(r["solve_s"]), _rollout_cell(r), _track_cell(r)],
     )  # fmt: skip
     t3 = _table(
         "**Jumps** (paper section VI.A.3; no timings in the paper)",
         ["jump", "final x, y m, yaw deg", "flight s", "base yaw in flight deg", "footprint turned deg", "solve s",
-         "iterations", "converged", "MuJoCo track"],
+         "iterations", "converged", "rollout pos / vel", "MuJoCo track"],
         JUMPS, rows,
         lambda n, r: [f"{r['x_final']:.3f}, {r['y_final']:.3f}, {r['yaw_final_deg']:.1f}", _fmt(r["flight_s"]),
                       f"{r['yaw_turned_in_flight_deg']:.1f}", f"{r['footprint_yaw_deg']:.1f}", _fmt(r["solve_s"]),
-                      r["iterations"], _fmt(r["converged"]), _track_cell(r)],
+                      r["iterations"], _fmt(r["converged"]), _rollout_cell(r), _track_cell(r)],
     )  # fmt: skip
     t4 = _table(
         "**Beyond the paper** (gaits and other robots; each robot with its own limits)",
-        ["task", "robot", "nodes", "phases", "feet step x m", "solve s", "iterations", "converged", "MuJoCo track"],
+        ["task", "robot", "nodes", "phases", "feet step x m", "solve s", "iterations", "converged", "rollout pos / vel",
+         "MuJoCo track"],
         BEYOND, rows,
         lambda n, r: [r["robot"], r["nodes"], r["phases"], _steps(r), _fmt(r["solve_s"]), r["iterations"],
-                      _fmt(r["converged"]), _track_cell(r)],
+                      _fmt(r["converged"]), _rollout_cell(r), _track_cell(r)],
     )  # fmt: skip
     return "\n".join((t1 + t2 + t3 + t4)[1:]) + "\n"
 

@@ -35,6 +35,9 @@ def test_jump_converges_and_is_constraint_consistent(jump):
         assert d[0] >= 0.2 - 2e-3 and abs(d[1]) < 5e-3
     assert rep["final_base"]["xyz"][0] >= 0.2 - 1e-6
     assert abs(rep["final_base"]["rpy_deg"][2]) < 1e-3
+    # at rest: joint velocities are fixed to 0; the base's follows from the still stance feet (<= 5 mm/s)
+    v_end = np.load(out / "trajectory.npz")["v"][-1]
+    assert np.all(v_end[6:] == 0) and np.linalg.norm(v_end[:3]) < 5e-3 and np.linalg.norm(v_end[3:6]) < 2e-2
 
 
 def test_jump_is_executable_by_the_constrained_dynamics(jump):

@@ -73,3 +73,14 @@ def test_layout_boundaries_and_bounds():
     assert np.isclose(tr.lb[sf[5]], np.radians(5.0)) and np.isclose(tr.ub[sf[5]], np.radians(5.0))
     np.testing.assert_array_equal(tr.lb[sf[6:]], robot.q_stand[7:])
     assert np.all(tr.lb[tr.K * tr.nw :] == 0.005) and np.all(tr.ub[tr.K * tr.nw :] == 0.1)
+    # at rest at the end: joint velocities fixed to 0; the base velocity is left to the four stance feet
+    vf = tr.v_idx(tr.K - 1)
+    assert np.all(tr.lb[vf[6:]] == 0) and np.all(tr.ub[vf[6:]] == 0)
+    assert np.all(np.isfinite(tr.ub[vf[:6]])) and np.all(tr.lb[vf[:6]] < tr.ub[vf[:6]])
+
+
+def test_final_base_velocity_is_fixed_unless_the_stance_feet_see_it():
+    _, tr = build(small_task())
+    # three or more feet not on one line see all 6 base velocities; two feet miss the rotation about their line
+    assert tr._stance_fixes_base((1, 1, 1, 1)) and tr._stance_fixes_base((0, 1, 1, 1))
+    assert not tr._stance_fixes_base((1, 0, 0, 1)) and not tr._stance_fixes_base((0, 0, 0, 0))

@@ -17,7 +17,10 @@ from .task import Task
 from .trajectory import Trajectory, write_json
 from .transcription import Transcription
 
-WARM_START_OPTIONS = {"mu_strategy": "monotone", "mu_init": 1e-8, "bound_push": 1e-9, "bound_frac": 1e-9}
+# Start near the solution: a small barrier parameter, the start kept (almost) where it is, and bound multipliers
+# mu / slack instead of 1 (which would need large constraint multipliers to balance). Measured on jump_forward
+# from its own trajectory.npz: 1 iteration (95 with monotone mu, 399 with IPOPT's defaults; cold: 43).
+WARM_START_OPTIONS = {"mu_init": 1e-8, "bound_push": 1e-9, "bound_frac": 1e-9, "bound_mult_init_method": "mu-based"}
 
 
 @dataclass
@@ -122,7 +125,7 @@ def plan(task: Task, out: str | Path | None = None, warm: str | None = None, opt
     robot, tr = build(task)
     y0 = warm_start(tr, warm) if warm else None
     opts = solver_options(task, options)
-    if warm:  # start near the solution: a small barrier parameter keeps IPOPT there (measured: 1299 -> 3 its)
+    if warm:
         opts = WARM_START_OPTIONS | opts
     res = solve(tr, y0=y0, options=opts, progress=progress, build_start=t0)
     traj = Trajectory.from_solution(tr, res.y)

@@ -14,7 +14,8 @@ step ``dt`` (eq. 3). Each phase owns its knots; a phase switch is a *boundary*: 
   (eq. 26) for every foot; stance feet within ``stance_drift`` of their touchdown point and slower than
   ``stance_speed`` (bounds on the collocation drift, inactive when it is small);
 * time step bounds, total time (eq. 23), phase-duration bounds; start at rest standing; final-phase goal
-  (section IV.D.5): base pose from the task, joints at the standing configuration, at rest.
+  (section IV.D.5): base pose from the task, joints at the standing configuration, at rest (joint velocities 0;
+  with three or more stance feet the base velocity then follows from the stance constraints).
 
 Evaluation (:meth:`Transcription.constraint_values`, :meth:`~Transcription.constraint_jacobian`): every
 constraint group is a batch of same-shaped blocks evaluated by one numpy expression for all its blocks (all
@@ -31,6 +32,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+import pinocchio as pin
 
 from .coordinates import base_rates, from_pinocchio, to_pinocchio_batch
 from .dynamics import FootKinematics, ImpactMap, PhaseDynamics
@@ -289,7 +291,9 @@ class Transcription:
         # final phase constraint: base pose from the goal, joints standing, at rest
         kf = self.K - 1
         sf, vf = self.s_idx(kf), self.v_idx(kf)
-        lb[vf] = ub[vf] = 0.0
+        lb[vf[6:]] = ub[vf[6:]] = 0.0
+        if not self._stance_fixes_base(t.contacts[-1]):
+            lb[vf[:6]] = ub[vf[:6]] = 0.0
         lb[sf[6:]] = ub[sf[6:]] = self.s_stand[6:]
         for i, key in enumerate(("x", "y", "z", "roll_deg", "pitch_deg", "yaw_deg")):
             if key in t.goal:
@@ -300,6 +304,25 @@ class Transcription:
                 ub[sf[i]] = min(ub[sf[i]], hi)
         self.lb, self.ub = lb, ub
         self.goal_target = self._goal_target()
+
+    def _stance_fixes_base(self, mask) -> bool:
+        """True if the stance feet of ``mask`` (at the standing configuration) see every base velocity: the base
+        columns of ``Jc`` have rank 6 (three or more feet not on one line).
+
+        Then "at rest" at the final knot is imposed as joint velocities = 0 only: with the stance feet still
+        (their speed bounds) the base velocity follows, ``|v_base| <= |J_base^+| |Jc v|``. Fixing all 18
+        velocities as well would repeat 12 conditions that the stance constraints already impose up to the
+        collocation error: nearly dependent equality constraints, whose multipliers grew to 6e5 and took IPOPT
+        hundreds of iterations (measured on the jump: median 441 -> 43 iterations over 5 start perturbations).
+        """
+        r = self.robot
+        if sum(mask) < 3:
+            return False
+        pin.computeJointJacobians(r.model, r.data, r.q_stand)
+        pin.updateFramePlacements(r.model, r.data)
+        ids = [fid for fid, on in zip(r.foot_ids, mask, strict=True) if on]
+        Jb = np.vstack([pin.getFrameJacobian(r.model, r.data, f, pin.LOCAL_WORLD_ALIGNED)[:3, :6] for f in ids])
+        return int(np.linalg.matrix_rank(Jb, tol=1e-6)) == 6
 
     def _goal_target(self):
         """The point of the goal set nearest to standing (the initial guess moves the base there)."""
