@@ -1,5 +1,6 @@
 """End to end: the shipped forward jump solves and its plan is physically consistent and executable."""
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -67,6 +68,23 @@ def test_trajectory_file_follows_the_interface(jump):
     f = z["forces_dense"]
     assert np.all(f[~z["contact_dense"]] == 0) and np.all(f[z["contact_dense"]][:, 2] > 0)
     assert (out / "trajectory.csv").read_text().startswith("t,q_x")
+
+
+def test_goal_equilibrium_ends_without_acceleration(jump, tmp_path):
+    """``goal.equilibrium = true``: the last knot is a static equilibrium (without it the trot ends at rest but
+    accelerating, e.g. 2.2 m/s^2 up): base acceleration 0, so the forces carry exactly the weight."""
+    res, _ = jump
+    task = dataclasses.replace(res.task, equilibrium=True)
+    eq = plan(task, out=tmp_path, progress=False)
+    assert eq.solve.converged
+    _, F, lam = eq.trajectory.knot_rates()
+    nv = eq.robot.nv
+    assert np.abs(F[-1, nv : nv + 6]).max() < 1e-6
+    weight = sum(i.mass for i in eq.robot.model.inertias) * 9.81
+    np.testing.assert_allclose(lam[-1][:, 2].sum(), weight, rtol=1e-3)
+    # without the option the shipped jump ends at rest but accelerating
+    _, F0, _ = res.trajectory.knot_rates()
+    assert np.abs(F0[-1, nv : nv + 6]).max() > 1e-2
 
 
 def test_warm_start_from_own_solution_is_fast(jump, tmp_path):

@@ -50,6 +50,7 @@ def test_distribute_knots():
         (BASE + "[limits]\ntotal_time = [10.0, 20.0]\n", "limits.total_time"),
         (BASE.replace("x = [0.2, inf]", "x = [0.5, 0.2]"), "goal.x"),
         (BASE.replace("x = [0.2, inf]", "speed = 3"), "goal.speed"),
+        (BASE + "equilibrium = 1\n", "goal.equilibrium"),
     ],
 )
 def test_bad_input_is_one_line_exit_2(tmp_path, text, field):
@@ -65,6 +66,7 @@ def test_parse_task_fields():
 
     t = parse_task(tomllib.loads(BASE))
     assert t.n_phases == 3 and t.n_nodes == 12 and t.goal["x"] == (0.2, float("inf"))
+    assert not t.equilibrium and parse_task(tomllib.loads(BASE + "equilibrium = true\n")).equilibrium
     assert t.contacts[1] == (False,) * 4
     with pytest.raises(TaskError, match="phases.contacts"):
         parse_task(tomllib.loads(BASE.replace('"0000", "1111"', '"1111", "1111"')))

@@ -1,5 +1,7 @@
 """The NLP's sparse Jacobian against central finite differences on a small multi-phase problem."""
 
+import dataclasses
+
 import numpy as np
 
 from pdircol.plan import build
@@ -22,7 +24,7 @@ def small_task(**limits):
 
 
 def test_jacobian_and_gradient_match_finite_differences():
-    _, tr = build(small_task())
+    _, tr = build(dataclasses.replace(small_task(), equilibrium=True))
     rng = np.random.default_rng(0)
     free = tr.lb < tr.ub
     y = tr.initial_guess() + 0.01 * rng.standard_normal(tr.n) * free
@@ -39,9 +41,8 @@ def test_jacobian_and_gradient_match_finite_differences():
         zm[i] -= eps
         fd[:, i] = (cb.constraints(zp) - cb.constraints(zm)) / (2 * eps)
     names = np.array(cb.names)
-    assert {"defect", "impact", "guard", "friction_knot", "friction_mid", "liftoff_force", "stance_speed"} <= set(
-        cb.names
-    )
+    assert {"defect", "impact", "guard", "friction_knot", "friction_mid", "liftoff_force", "stance_speed",
+            "final_equilibrium"} <= set(cb.names)  # fmt: skip
     for name in set(cb.names):
         rows = names == name
         scale = max(1.0, np.abs(fd[rows][:, free]).max())

@@ -26,6 +26,7 @@ class Task:
     contacts: list[tuple[bool, ...]]
     knots: list[int]  # knots per phase, both ends included (the boundary knot is duplicated)
     goal: dict[str, tuple[float, float]] = field(default_factory=dict)
+    equilibrium: bool = False  # end in static equilibrium: also zero base acceleration at the final knot
     standing: list[float] | None = None
     torque: float | list[float] | None = None
     friction: float = 0.4
@@ -171,8 +172,11 @@ def parse_task(doc: dict, path: str | None = None) -> Task:
     if not isinstance(uniform, bool):
         raise TaskError("phases.uniform_dt", "must be true or false")
 
-    goal_t = _table(doc, "goal")
-    _check_keys(goal_t, GOAL_KEYS, "goal")
+    goal_t = dict(_table(doc, "goal"))
+    _check_keys(goal_t, (*GOAL_KEYS, "equilibrium"), "goal")
+    equilibrium = goal_t.pop("equilibrium", False)
+    if not isinstance(equilibrium, bool):
+        raise TaskError("goal.equilibrium", "must be true or false")
     goal = {k: _interval(v, f"goal.{k}") for k, v in goal_t.items()}
     for k in ("roll_deg", "pitch_deg"):
         if k in goal and max(abs(goal[k][0]), abs(goal[k][1])) >= 80 and not math.isinf(goal[k][1]):
@@ -241,8 +245,8 @@ def parse_task(doc: dict, path: str | None = None) -> Task:
         _num(guess["dt"], "guess.dt", True)
 
     task = Task(
-        name=name, robot=model, feet=list(feet), contacts=masks, knots=knots, goal=goal, standing=standing,
-        cost=cost, solver=dict(solver), guess=dict(guess), path=path, uniform_dt=uniform, **kw,
+        name=name, robot=model, feet=list(feet), contacts=masks, knots=knots, goal=goal, equilibrium=equilibrium,
+        standing=standing, cost=cost, solver=dict(solver), guess=dict(guess), path=path, uniform_dt=uniform, **kw,
     )  # fmt: skip
     _check_feasibility(task)
     return task

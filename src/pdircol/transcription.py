@@ -15,7 +15,8 @@ step ``dt`` (eq. 3). Each phase owns its knots; a phase switch is a *boundary*: 
   ``stance_speed`` (bounds on the collocation drift, inactive when it is small);
 * time step bounds, total time (eq. 23), phase-duration bounds; start at rest standing; final-phase goal
   (section IV.D.5): base pose from the task, joints at the standing configuration, at rest (joint velocities 0;
-  with three or more stance feet the base velocity then follows from the stance constraints).
+  with three or more stance feet the base velocity then follows from the stance constraints); optionally
+  (``goal.equilibrium``) a static equilibrium: zero base acceleration at the final knot.
 
 Evaluation (:meth:`Transcription.constraint_values`, :meth:`~Transcription.constraint_jacobian`): every
 constraint group is a batch of same-shaped blocks evaluated by one numpy expression for all its blocks (all
@@ -637,6 +638,12 @@ class Transcription:
             if lo > 0 or np.isfinite(hi):
                 add("phase_duration", [(10, p)], 1, lo, hi, lambda ev, iv=iv: ev["DT"][iv].sum(),
                     [(dt_cols[iv].T, 1.0)])  # fmt: skip
+        # 9. optional: the final state is a static equilibrium (at rest and not accelerating: the base's
+        # acceleration is 0; with the stance feet fixed the joints' follows)
+        if t.equilibrium:
+            kf = K - 1
+            add("final_equilibrium", [(11,)], 6, 0.0, 0.0, lambda ev: ev["fK"][kf:, nv : nv + 6],
+                [(w_cols[kf:], lambda ev: ev["FK"][kf:, nv : nv + 6, :])])  # fmt: skip
         return groups
 
     def _cone(self, lam):
