@@ -3,6 +3,7 @@ copies of it perturbed by a relative 1e-9 (IPOPT's L-BFGS path is sensitive to r
 
 python bench/start_sensitivity.py                       # jump_forward and trot, 5 starts each
 python bench/start_sensitivity.py tasks/walk.toml --starts 3 --json bench/start_sensitivity.json
+python bench/start_sensitivity.py --starts 6 --scale 1e-2   # starts farther from the guess
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("tasks", nargs="*", help="task files (default: tasks/jump_forward.toml tasks/trot.toml)")
     ap.add_argument("--starts", type=int, default=5, help="number of starts per task (the first unperturbed)")
+    ap.add_argument("--scale", type=float, default=1e-9, help="relative size of the perturbations")
     ap.add_argument("--json", help="write the rows as JSON to this file")
     args = ap.parse_args()
     paths = [Path(p) for p in args.tasks] or [ROOT / "tasks" / "jump_forward.toml", ROOT / "tasks" / "trot.toml"]
@@ -42,12 +44,12 @@ def main():
         _, tr = build(task)
         y0 = tr.initial_guess()
         its, times, ok = [], [], []
-        for y in starts(y0, tr.lb, tr.ub, args.starts):
+        for y in starts(y0, tr.lb, tr.ub, args.starts, args.scale):
             r = solve(tr, y, options=solver_options(task), progress=False)
             its.append(r.iterations)
             times.append(r.solve_time_s)
             ok.append(r.converged)
-        row = {"task": task.name, "iterations": its, "solve_s": times, "converged": ok,
+        row = {"task": task.name, "scale": args.scale, "iterations": its, "solve_s": times, "converged": ok,
                "median_iterations": float(np.median(its)), "median_solve_s": float(np.median(times))}  # fmt: skip
         rows.append(row)
         print(f"{task.name:>16} | {' '.join(map(str, its)):>28} | {row['median_iterations']:6.0f} | "
