@@ -80,7 +80,7 @@ def test_goal_equilibrium_ends_without_acceleration(jump, tmp_path):
     _, F, lam = eq.trajectory.knot_rates()
     nv = eq.robot.nv
     assert np.abs(F[-1, nv : nv + 6]).max() < 1e-6
-    weight = sum(i.mass for i in eq.robot.model.inertias) * 9.81
+    weight = eq.robot.mass * np.linalg.norm(eq.robot.model.gravity.linear)
     np.testing.assert_allclose(lam[-1][:, 2].sum(), weight, rtol=1e-3)
     # without the option the shipped jump ends at rest but accelerating
     _, F0, _ = res.trajectory.knot_rates()

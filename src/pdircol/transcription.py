@@ -33,11 +33,11 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-import pinocchio as pin
 
 from .coordinates import base_rates, from_pinocchio, to_pinocchio_batch
 from .dynamics import FootKinematics, ImpactMap, PhaseDynamics
 from .guess import kinematic_guess
+from .projected import constraint_jacobian
 from .robot import Robot
 from .task import Task
 
@@ -316,13 +316,9 @@ class Transcription:
         collocation error: nearly dependent equality constraints, whose multipliers grew to 6e5 and took IPOPT
         hundreds of iterations (measured on the jump: median 441 -> 43 iterations over 5 start perturbations).
         """
-        r = self.robot
         if sum(mask) < 3:
             return False
-        pin.computeJointJacobians(r.model, r.data, r.q_stand)
-        pin.updateFramePlacements(r.model, r.data)
-        ids = [fid for fid, on in zip(r.foot_ids, mask, strict=True) if on]
-        Jb = np.vstack([pin.getFrameJacobian(r.model, r.data, f, pin.LOCAL_WORLD_ALIGNED)[:3, :6] for f in ids])
+        Jb = constraint_jacobian(self.robot, self.robot.q_stand, mask)[:, :6]
         return int(np.linalg.matrix_rank(Jb, tol=1e-6)) == 6
 
     def _goal_target(self):
