@@ -47,7 +47,7 @@ def run(name: str, runs: Path) -> dict:
     dense = np.load(out / "trajectory.npz")
     vb = _base_world_speed(dense["q_dense"], dense["v_dense"])
     row = {
-        "task": name, "nodes": task.n_nodes, "phases": task.n_phases, "contacts": ",".join(
+        "task": name, "nodes": rep["nodes"], "phases": task.n_phases, "contacts": ",".join(
             "".join("1" if c else "0" for c in m) for m in task.contacts),
         "status": rep["status"], "converged": rep["converged"], "iterations": rep["iterations"],
         "solve_s": rep["solve_time_s"], "build_s": rep["build_time_s"], "wall_s": wall,

@@ -42,7 +42,7 @@ def main():
         res, wall = best
         s, c = res.solve, res.report["checks"]
         row = {
-            "task": task.name, "nodes": task.n_nodes, "phases": task.n_phases, "variables": s.n_variables,
+            "task": task.name, "nodes": res.report["nodes"], "phases": task.n_phases, "variables": s.n_variables,
             "constraints": s.n_constraints, "build_s": s.build_time_s, "solve_s": s.solve_time_s,
             "iterations": s.iterations, "ms_per_iter": 1e3 * s.solve_time_s / max(s.iterations, 1),
             "eval_share": s.timing["evaluation_s"] / s.solve_time_s,

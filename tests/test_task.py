@@ -33,9 +33,9 @@ def run_cli(tmp_path, text, *extra):
 
 
 def test_distribute_knots():
-    assert distribute_knots(26, 6) == [5, 6, 6, 6, 5, 5] or sum(distribute_knots(26, 6)) - 5 == 26
-    k = distribute_knots(20, 3)
-    assert sum(k) - 2 == 20 and min(k) >= 2
+    # 25 intervals over 6 phases: 4 each, the extra one to a middle phase (the motion, not the standing ends)
+    assert distribute_knots(26, 6) == [5, 5, 6, 5, 5, 5]
+    assert distribute_knots(20, 3) == [7, 8, 7]
 
 
 @pytest.mark.parametrize(
@@ -51,6 +51,9 @@ def test_distribute_knots():
         (BASE.replace("x = [0.2, inf]", "x = [0.5, 0.2]"), "goal.x"),
         (BASE.replace("x = [0.2, inf]", "speed = 3"), "goal.speed"),
         (BASE + "equilibrium = 1\n", "goal.equilibrium"),
+        (BASE + "[accuracy]\nmax_rounds = -1\n", "accuracy.max_rounds"),
+        (BASE + "[accuracy]\nposition = 0\n", "accuracy.position"),
+        (BASE + "[accuracy]\nspeed = 1\n", "accuracy.speed"),
     ],
 )
 def test_bad_input_is_one_line_exit_2(tmp_path, text, field):

@@ -12,7 +12,8 @@ from pathlib import Path
 
 from .errors import PdircolError
 
-EPILOG = """exit codes: 0 solved, 1 solver did not converge (report.json and the best iterate are still
+EPILOG = """exit codes: 0 solved and accurate, 1 the solver did not converge or the plan misses the accuracy
+tolerance after the last refinement round (status 'inaccurate'; report.json and the best iterate are still
 written), 2 bad input (malformed task file, unknown robot or foot frame, inconsistent phases), 3 internal error.
 """
 
@@ -137,21 +138,32 @@ def _cmd_plan(args) -> int:
         k, v = kv.split("=", 1)
         opts[k.strip()] = _ipopt_value(v.strip())
     if not args.quiet:
-        print(f"pdircol: planning '{task.name}' ({task.n_phases} phases, {task.n_nodes} nodes) -> {out}",
-              file=sys.stderr)  # fmt: skip
+        nodes = f"{task.n_nodes} nodes" if task.n_nodes else "default nodes"
+        print(f"pdircol: planning '{task.name}' ({task.n_phases} phases, {nodes}) -> {out}", file=sys.stderr)
     result = plan(task, out=out, warm=args.warm_start, options=opts, progress=not args.quiet)
     rep = result.report
     if args.plots:
         _write_plots(out)
+    print(summary_line(rep, out))
+    return 0 if rep["converged"] and rep["accurate"] else 1
+
+
+def summary_line(rep: dict, out) -> str:
+    """The one-line result of ``pdircol plan``: status, effort, the motion, and its worst rollout error."""
     c = rep["checks"]
-    print(
-        f"{rep['status']}: {rep['iterations']} iterations, solve {rep['solve_time_s']:.2f} s "
-        f"(build {rep['build_time_s']:.2f} s); motion {rep['motion_time_s']:.2f} s, final base "
-        f"x={rep['final_base']['xyz'][0]:.3f} y={rep['final_base']['xyz'][1]:.3f} "
-        f"yaw={rep['final_base']['rpy_deg'][2]:.1f} deg; eta {c['eta_max_dense']:.1e}, "
-        f"stance foot speed {c['stance_foot_speed_max'] * 1e3:.2f} mm/s -> {out}"
+    rounds = len(rep.get("refinement") or [1])
+    tol = rep.get("accuracy", {})
+    over = "" if rep.get("accurate") else " (over the tolerance " + (
+        f"{tol.get('position_m', 0) * 1e3:.1f} mm / {tol.get('velocity_m_s', 0):.2f} m/s / "
+        f"{tol.get('joint_velocity_rad_s', 0):.1f} rad/s)")  # fmt: skip
+    return (
+        f"{rep['status']}: {rep['iterations']} iterations in {rounds} round{'s' if rounds > 1 else ''}, solve "
+        f"{rep['solve_time_s']:.2f} s (build {rep['build_time_s']:.2f} s); {rep['nodes']} knots, motion "
+        f"{rep['motion_time_s']:.2f} s, final base x={rep['final_base']['xyz'][0]:.3f} "
+        f"y={rep['final_base']['xyz'][1]:.3f} yaw={rep['final_base']['rpy_deg'][2]:.1f} deg; "
+        f"rollout {c['rollout_position_error_max_m'] * 1e3:.2f} mm / {c['rollout_velocity_error_max_m_s']:.3f} m/s / "
+        f"{c['rollout_joint_velocity_error_max_rad_s']:.2f} rad/s{over}; eta {c['eta_max_dense']:.1e} -> {out}"
     )
-    return 0 if rep["converged"] else 1
 
 
 def _write_plots(run_dir) -> list:

@@ -1,8 +1,18 @@
-"""Plan a task end to end: build the NLP, solve it, check the motion, write report.json and trajectory files."""
+"""Plan a task end to end: build the NLP, solve it, refine the mesh until the plan is accurate, check the motion,
+write report.json and the trajectory files.
+
+Accuracy by construction (:mod:`pdircol.accuracy`, :mod:`pdircol.mesh`): after every solve the local error of each
+interval is measured by integrating the true constrained dynamics with the plan's torques; the intervals over the
+task's tolerance are split, the solution is carried over as the warm start and the NLP is solved again, until every
+interval is within tolerance or ``accuracy.max_rounds`` refinement rounds are spent. A plan that still misses the
+tolerance ends with status ``inaccurate`` (exit code 1).
+"""
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -10,7 +20,10 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from .accuracy import IntervalErrors, rollout_errors
 from .coordinates import from_pinocchio
+from .defaults import limits_used, resolve
+from .mesh import Mesh, refine
 from .robot import Robot, load_robot
 from .solver import SolveResult, solve
 from .task import Task
@@ -21,21 +34,38 @@ from .transcription import Transcription
 # mu / slack instead of 1 (which would need large constraint multipliers to balance). Measured on jump_forward
 # from its own trajectory.npz: 1 iteration (95 with monotone mu, 399 with IPOPT's defaults; cold: 43).
 WARM_START_OPTIONS = {"mu_init": 1e-8, "bound_push": 1e-9, "bound_frac": 1e-9, "bound_mult_init_method": "mu-based"}
+# A refinement round starts from a point that is off by the previous mesh's error; a barrier of 1e-4 lets IPOPT
+# take full steps away from the bounds again. Measured over the 24 minimal tasks and the 17 shipped ones (total
+# solve time of all rounds): mean 2.45 s, worst 9.4 s; with the options above mean 2.92 s, worst 9.9 s; with
+# IPOPT's defaults (bound push 1e-2) the plan drifts from the previous round and needs more rounds.
+REFINE_START_OPTIONS = {"mu_init": 1e-4, "bound_push": 1e-4, "bound_frac": 1e-4, "bound_mult_init_method": "mu-based"}
+INACCURATE = "inaccurate"
 
 
 @dataclass
 class PlanResult:
-    task: Task
+    task: Task  # with the derived defaults filled in
     robot: Robot
-    transcription: Transcription
-    solve: SolveResult
+    transcription: Transcription  # of the final mesh
+    solve: SolveResult  # of the final round; iterations and times are totals over all rounds
     trajectory: Trajectory
     report: dict
+    errors: IntervalErrors | None = None  # local error of every interval of the final plan
+    rounds: list | None = None  # report.json "refinement"
+
+    @property
+    def accurate(self) -> bool:
+        return bool(self.report.get("accurate"))
+
+    @property
+    def status(self) -> str:
+        return self.report["status"]
 
 
-def build(task: Task) -> tuple[Robot, Transcription]:
+def build(task: Task, mesh: Mesh | None = None) -> tuple[Robot, Transcription]:
+    """Load the robot, derive the task's open options from it and build the NLP (on ``mesh`` if given)."""
     robot = load_robot(task.robot, task.feet, standing=task.standing, torque_limit=task.torque)
-    return robot, Transcription(task, robot)
+    return robot, Transcription(resolve(task, robot), robot, mesh)
 
 
 def solver_options(task: Task, overrides: dict | None = None) -> dict:
@@ -53,25 +83,40 @@ def solver_options(task: Task, overrides: dict | None = None) -> dict:
     return opts
 
 
-def warm_start(tr: Transcription, path) -> np.ndarray:
-    """Initial guess from a previous ``trajectory.npz`` of the same robot: its knots resampled in time onto
-    this problem's knots (per phase, so switching knots stay switching knots)."""
+def warm_start(task: Task, robot: Robot, path) -> tuple[Mesh | None, np.ndarray]:
+    """Initial guess from a previous ``trajectory.npz`` of the same robot.
+
+    With the same phases, the plan's own mesh (knots per phase, and the step bounds if the file has them) and its
+    knots exactly, so a re-solve of the same task starts at its solution. Otherwise the old knots are resampled in
+    time onto the task's first mesh (per phase, so switching knots stay switching knots).
+    """
     z = np.load(path)
     t_old, q_old, v_old, tau_old, ph_old = z["t"], z["q"], z["v"], z["tau"], z["phase"].astype(int)
-    if q_old.shape[1] != tr.robot.nq:
-        raise ValueError(f"warm start '{path}' is for a robot with nq={q_old.shape[1]}, not {tr.robot.nq}")
+    if q_old.shape[1] != robot.nq:
+        raise ValueError(f"warm start '{path}' is for a robot with nq={q_old.shape[1]}, not {robot.nq}")
+    s_old = np.array([from_pinocchio(q) for q in q_old])
+    n_old = int(ph_old.max()) + 1
+    task = resolve(task, robot)
+    if n_old == task.n_phases:
+        knots = tuple(int(np.sum(ph_old == p)) for p in range(n_old))
+        dt = np.concatenate([np.diff(t_old[ph_old == p]) for p in range(n_old)])
+        if "mesh_dt_lo" in z.files and len(z["mesh_dt_lo"]) == len(dt):
+            lo, hi = np.array(z["mesh_dt_lo"], dtype=float), np.array(z["mesh_dt_hi"], dtype=float)
+        else:
+            first = Mesh.from_task(dataclasses.replace(task, knots=list(knots)))
+            lo, hi = first.dt_lo, first.dt_hi
+        mesh = Mesh(knots, np.minimum(lo, dt), np.maximum(hi, dt))
+        y = np.concatenate([np.concatenate([s_old, v_old, tau_old], axis=1).ravel(), dt])
+        # keep the unwrapped yaw continuous (from_pinocchio wraps into (-pi, pi])
+        S = y[: len(t_old) * (2 * robot.nv + robot.nu)].reshape(len(t_old), -1)
+        S[:, 5] = np.unwrap(S[:, 5])
+        return mesh, y
+    tr = Transcription(task, robot)
     y = tr.initial_guess()
     S, V, U, DT = tr.split(y.copy())
-    n_old = int(ph_old.max()) + 1
-    same_phases = n_old == tr.task.n_phases
-    s_old = np.array([from_pinocchio(q) for q in q_old])
     for p, ks in enumerate(tr.phase_knots):
-        if same_phases:
-            sel = np.flatnonzero(ph_old == p)
-            t0, t1 = t_old[sel[0]], t_old[sel[-1]]
-        else:
-            sel = np.arange(len(t_old))
-            t0, t1 = t_old[0] + (t_old[-1] - t_old[0]) * np.array([p, p + 1]) / tr.task.n_phases
+        sel = np.arange(len(t_old))
+        t0, t1 = t_old[0] + (t_old[-1] - t_old[0]) * np.array([p, p + 1]) / task.n_phases
         tt = np.linspace(t0, t1, len(ks))
         for k, tk in zip(ks, tt, strict=True):
             i = int(np.clip(np.searchsorted(t_old[sel], tk), 1, len(sel) - 1))
@@ -80,10 +125,73 @@ def warm_start(tr: Transcription, path) -> np.ndarray:
             S[k] = (1 - w) * s_old[a] + w * s_old[b]
             V[k] = (1 - w) * v_old[a] + w * v_old[b]
             U[k] = (1 - w) * tau_old[a] + w * tau_old[b]
-        dur = max(t1 - t0, 1e-3)
-        DT[tr.phase_intervals[p]] = dur / max(len(ks) - 1, 1)
+        DT[tr.phase_intervals[p]] = max(t1 - t0, 1e-3) / max(len(ks) - 1, 1)
     y = np.concatenate([np.concatenate([S, V, U], axis=1).ravel(), DT])
-    return np.clip(y, tr.lb, tr.ub)
+    return None, np.clip(y, tr.lb, tr.ub)
+
+
+def _round_record(i, tr, res, errors, ratio, split) -> dict:
+    worst = errors.worst()
+    return {
+        "round": i, "knots": tr.mesh.n_instants, "knots_per_phase": list(tr.mesh.knots), "intervals": tr.M,
+        "split": split, "status": res.status, "iterations": res.iterations, "solve_time_s": res.solve_time_s,
+        "build_time_s": res.build_time_s, "max_error": worst, "max_error_ratio": float(ratio.max(initial=0.0)),
+        "intervals_over_tolerance": int(np.sum(ratio > 1.0)),
+    }  # fmt: skip
+
+
+def _round_line(rec) -> str:
+    e = rec["max_error"]
+    split = f", {rec['split']} intervals split" if rec["round"] else ""
+    return (f"pdircol: round {rec['round']}: {rec['knots']} knots{split}; {rec['status']}, {rec['iterations']} "
+            f"iterations, {rec['solve_time_s']:.2f} s; worst interval {e['position_m'] * 1e3:.2f} mm / "
+            f"{e['linear_velocity_m_s']:.3f} m/s / {e['joint_velocity_rad_s']:.2f} rad/s "
+            f"({rec['intervals_over_tolerance']} over tolerance)")  # fmt: skip
+
+
+def solve_accurately(task: Task, robot: Robot, tr: Transcription, y0, options: dict, first_options: dict,
+                     progress: bool = True, build_start: float | None = None):  # fmt: skip
+    """Solve, measure every interval's error, refine and re-solve (warm) until accurate or out of rounds.
+
+    Returns ``(transcription, result, errors, rounds)`` of the plan to keep: the last round, or the round before it
+    when a refinement round did not converge (its record says so). ``result`` carries the totals of all rounds.
+    """
+    tol = task.accuracy
+    res = solve(tr, y0=y0, options=first_options, progress=progress, build_start=build_start)
+    rounds, totals = [], [0, 0.0, 0.0, 0.0]
+    split = 0
+    while True:
+        errors = rollout_errors(Trajectory.from_solution(tr, res.y))
+        ratio = errors.ratio(tol)
+        rec = _round_record(len(rounds), tr, res, errors, ratio, split)
+        rounds.append(rec)
+        totals = [totals[0] + res.iterations, totals[1] + res.solve_time_s, totals[2] + res.build_time_s,
+                  totals[3] + res.timing.get("evaluation_s", 0.0)]  # fmt: skip
+        if progress:
+            print(_round_line(rec), file=sys.stderr, flush=True)
+        if not res.converged or ratio.max(initial=0.0) <= 1.0 or len(rounds) > tol.max_rounds:
+            break
+        t_build = time.perf_counter()
+        mesh, y_next = refine(tr, res.y, ratio)
+        split = int(np.sum(ratio > 1.0))
+        tr_next = Transcription(task, robot, mesh)
+        res_next = solve(tr_next, y0=y_next, options=REFINE_START_OPTIONS | options, progress=progress,
+                         build_start=t_build)  # fmt: skip
+        if not res_next.converged:  # keep the converged (if inaccurate) plan of the round before
+            rec = _round_record(len(rounds), tr_next, res_next, errors, ratio, split)
+            rec.update(max_error=None, max_error_ratio=None, intervals_over_tolerance=None, kept=False)
+            rounds.append(rec)
+            totals = [totals[0] + res_next.iterations, totals[1] + res_next.solve_time_s,
+                      totals[2] + res_next.build_time_s, totals[3]]  # fmt: skip
+            if progress:
+                print(f"pdircol: round {rec['round']}: {res_next.status} after {res_next.iterations} iterations; "
+                      f"keeping round {rec['round'] - 1}", file=sys.stderr, flush=True)  # fmt: skip
+            break
+        tr, res = tr_next, res_next
+    timing = dict(res.timing, evaluation_s=totals[3])
+    total = dataclasses.replace(res, iterations=totals[0], solve_time_s=totals[1], build_time_s=totals[2],
+                                timing=timing)  # fmt: skip
+    return tr, total, errors, rounds
 
 
 def make_report(task: Task, res: SolveResult, traj: Trajectory, checks: dict, extra: dict | None = None) -> dict:
@@ -95,7 +203,9 @@ def make_report(task: Task, res: SolveResult, traj: Trajectory, checks: dict, ex
     report = {
         "task": task.name,
         "status": res.status,
+        "solver_status": res.status,
         "converged": res.converged,
+        "accurate": None,
         "iterations": res.iterations,
         "solve_time_s": res.solve_time_s,
         "build_time_s": res.build_time_s,
@@ -106,8 +216,8 @@ def make_report(task: Task, res: SolveResult, traj: Trajectory, checks: dict, ex
         "motion_time_s": traj.duration,
         "phase_durations_s": traj.phase_durations(),
         "contacts": ["".join("1" if b else "0" for b in m) for m in task.contacts],
-        "nodes": task.n_nodes,
-        "knots_per_phase": task.knots,
+        "nodes": int(len(traj.t) - (len(task.contacts) - 1)),
+        "knots_per_phase": [int(np.sum(traj.phase == p)) for p in range(len(task.contacts))],
         "final_base": {"xyz": qf[:3].tolist(), "rpy_deg": [math.degrees(a) for a in rpy]},
         "feet_displacement_m": {f: (pf[j] - p0[j]).tolist() for j, f in enumerate(r.feet)},
         "max_base_speed_m_s": float(np.max(np.linalg.norm(traj.v[:, :3], axis=1))),
@@ -120,25 +230,33 @@ def make_report(task: Task, res: SolveResult, traj: Trajectory, checks: dict, ex
 
 def plan(task: Task, out: str | Path | None = None, warm: str | None = None, options: dict | None = None,
          progress: bool = True) -> PlanResult:  # fmt: skip
-    """Solve ``task`` and, with ``out``, write ``report.json``, ``trajectory.npz`` and ``trajectory.csv``."""
+    """Solve ``task`` to its accuracy tolerance and, with ``out``, write ``report.json``, ``trajectory.npz`` and
+    ``trajectory.csv``. ``progress``: IPOPT's iterations and one line per refinement round on stderr."""
     t0 = time.perf_counter()
-    robot, tr = build(task)
-    y0 = warm_start(tr, warm) if warm else None
+    robot = load_robot(task.robot, task.feet, standing=task.standing, torque_limit=task.torque)
+    task = resolve(task, robot)
+    mesh, y0 = warm_start(task, robot, warm) if warm else (None, None)
+    tr = Transcription(task, robot, mesh)
     opts = solver_options(task, options)
-    if warm:
-        opts = WARM_START_OPTIONS | opts
-    res = solve(tr, y0=y0, options=opts, progress=progress, build_start=t0)
+    first = WARM_START_OPTIONS | opts if warm else opts
+    tr, res, errors, rounds = solve_accurately(task, robot, tr, y0, opts, first, progress, build_start=t0)
     traj = Trajectory.from_solution(tr, res.y)
     dense = traj.sample()
     checks = traj.checks(task.friction, dense)
-    roll = traj.rollout_errors()
-    checks["rollout_position_error_max_m"] = roll["position_m"]
-    checks["rollout_velocity_error_max_m_s"] = roll["linear_velocity_m_s"]
-    checks["rollout_joint_velocity_error_max_rad_s"] = roll["joint_velocity_rad_s"]
-    report = make_report(task, res, traj, checks, {"robot": task.robot, "warm_start": warm, "friction": task.friction})
+    worst = errors.worst()
+    checks["rollout_position_error_max_m"] = worst["position_m"]
+    checks["rollout_velocity_error_max_m_s"] = worst["linear_velocity_m_s"]
+    checks["rollout_joint_velocity_error_max_rad_s"] = worst["joint_velocity_rad_s"]
+    accurate = bool(errors.ratio(task.accuracy).max(initial=0.0) <= 1.0)
+    extra = {"robot": task.robot, "warm_start": warm, "friction": task.friction, "refinement": rounds,
+             "accuracy": task.accuracy.as_dict(), "limits_used": limits_used(task, robot)}  # fmt: skip
+    report = make_report(task, res, traj, checks, extra)
+    report["accurate"] = accurate if res.converged else False
+    if res.converged and not accurate:
+        report["status"] = INACCURATE
     if out is not None:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
-        traj.save(out, dense, robot_spec=task.robot)
+        traj.save(out, dense, robot_spec=task.robot, mesh=tr.mesh)
         write_json(out / "report.json", report)
-    return PlanResult(task, robot, tr, res, traj, report)
+    return PlanResult(task, robot, tr, res, traj, report, errors, rounds)

@@ -85,6 +85,30 @@ class Robot:
     def mass(self) -> float:
         return float(pin.computeTotalMass(self.model))
 
+    @property
+    def gravity(self) -> float:
+        return float(np.linalg.norm(self.model.gravity.linear))
+
+    def hip_joints(self) -> list[int]:
+        """For every foot, the first joint of its leg (the joint on the path to the root whose parent is the
+        floating base)."""
+        hips = []
+        for fid in self.foot_ids:
+            j = self.model.frames[fid].parentJoint
+            while self.model.parents[j] > 1:
+                j = self.model.parents[j]
+            hips.append(j)
+        return hips
+
+    @property
+    def leg_height(self) -> float:
+        """Mean height of the hips above the feet at the standing configuration (m): the length scale of the
+        task defaults (:mod:`pdircol.defaults`)."""
+        d = self.model.createData()
+        pin.framesForwardKinematics(self.model, d, self.q_stand)
+        return float(np.mean([d.oMi[h].translation[2] - d.oMf[f].translation[2]
+                              for h, f in zip(self.hip_joints(), self.foot_ids, strict=True)]))  # fmt: skip
+
     # contacts --------------------------------------------------------------------------------------
     def contact_set(self, mask) -> ContactSet:
         """Constraint models of the stance feet in ``mask`` (one bool per foot), cached."""

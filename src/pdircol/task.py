@@ -10,6 +10,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .accuracy import Tolerance
 from .errors import TaskError
 
 INF = math.inf
@@ -24,7 +25,7 @@ class Task:
     robot: str
     feet: list[str]
     contacts: list[tuple[bool, ...]]
-    knots: list[int]  # knots per phase, both ends included (the boundary knot is duplicated)
+    knots: list[int] | None = None  # first mesh: knots per phase, both ends included (None: pdircol.defaults)
     goal: dict[str, tuple[float, float]] = field(default_factory=dict)
     equilibrium: bool = False  # end in static equilibrium: also zero base acceleration at the final knot
     standing: list[float] | None = None
@@ -32,23 +33,26 @@ class Task:
     friction: float = 0.4
     dt: tuple[float, float] = (0.005, 0.1)
     swing_dt: tuple[float, float] | None = None  # time-step bounds in phases with a foot in the air
-    touchdown_speed: float | None = None  # max horizontal speed of a landing foot just before impact (m/s)
+    touchdown_speed: float | None = None  # max horizontal speed of a landing foot just before impact (m/s); inf: off
     switch_dt: tuple[float, float] | None = None  # bounds on the first/last step of such phases (lift-off, landing)
     total_time: tuple[float, float] = (0.01, INF)
-    phase_duration: tuple[float, float] = (0.0, INF)
-    flight_duration: tuple[float, float] = (0.0, INF)
+    # None: derived from the robot and the contact sequence (pdircol.defaults.resolve)
+    phase_duration: tuple[float, float] | None = None
+    flight_duration: tuple[float, float] | None = None
     guard_tolerance: float = 5e-4  # eq. 18
     penetration_tolerance: float = 1e-4  # eq. 26
     stance_drift: float = 1e-3  # max stance-foot displacement from its touchdown point (m)
     stance_speed: float = 5e-3  # max stance-foot speed at the knots (m/s)
-    liftoff_force: float | None = None  # max vertical force of a foot about to lift (N), section VI.A.1
+    liftoff_force: float | None = None  # max vertical force of a foot about to lift (N), section VI.A.1; inf: off
     impulse_bound: float | None = None  # |qd+ - qd-| <= d per coordinate, section VII.2
-    swing_height: float = 0.0  # min foot height at the middle knot of each swing phase (m)
+    swing_height: float | None = None  # min foot height at the middle knot of each swing phase (m); 0: off
     uniform_dt: bool = False  # equal time steps within each phase
     base_velocity: float = 10.0  # bound on each base velocity coordinate (m/s, rad/s)
     cost: dict[str, float] = field(default_factory=dict)
     solver: dict = field(default_factory=dict)
     guess: dict = field(default_factory=dict)
+    accuracy: Tolerance = field(default_factory=Tolerance)
+    derived: tuple[str, ...] = ()  # the options set by pdircol.defaults, not by the task file
     path: str | None = None
 
     @property
@@ -56,9 +60,9 @@ class Task:
         return len(self.contacts)
 
     @property
-    def n_nodes(self) -> int:
-        """Distinct time instants (the paper's N): knots minus duplicated boundary knots."""
-        return sum(self.knots) - (self.n_phases - 1)
+    def n_nodes(self) -> int | None:
+        """Distinct time instants (the paper's N) of the first mesh: knots minus duplicated boundary knots."""
+        return None if self.knots is None else sum(self.knots) - (self.n_phases - 1)
 
 
 def _num(value, fld: str, positive: bool = False) -> float:
@@ -114,7 +118,7 @@ def distribute_knots(n_nodes: int, n_phases: int) -> list[int]:
 
 def parse_task(doc: dict, path: str | None = None) -> Task:
     """Validate a task dictionary (as read from TOML) and build a :class:`Task`."""
-    _check_keys(doc, ("name", "robot", "phases", "goal", "limits", "cost", "solver", "guess"), "task")
+    _check_keys(doc, ("name", "robot", "phases", "goal", "limits", "accuracy", "cost", "solver", "guess"), "task")
     name = doc.get("name", Path(path).stem if path else "task")
     if not isinstance(name, str):
         raise TaskError("name", "must be a string")
@@ -165,6 +169,8 @@ def parse_task(doc: dict, path: str | None = None) -> Task:
         if min(nodes) < 2:
             raise TaskError("phases.nodes", "every phase needs at least 2 nodes (one interval)")
         knots = list(nodes)
+    elif nodes is None:
+        knots = None  # derived from the contact sequence (pdircol.defaults)
     else:
         raise TaskError("phases.nodes", "give the total number of nodes (integer) or one count per phase")
 
@@ -218,6 +224,8 @@ def parse_task(doc: dict, path: str | None = None) -> Task:
     if "swing_height" in limits:
         kw["swing_height"] = _num(limits["swing_height"], "limits.swing_height")
 
+    accuracy = _accuracy(_table(doc, "accuracy"))
+
     cost = _table(doc, "cost")
     _check_keys(cost, ("joint_velocity", "torque", "base_acceleration", "torque_rate"), "cost")
     cost = {k: _num(v, f"cost.{k}") for k, v in cost.items()}
@@ -246,13 +254,27 @@ def parse_task(doc: dict, path: str | None = None) -> Task:
 
     task = Task(
         name=name, robot=model, feet=list(feet), contacts=masks, knots=knots, goal=goal, equilibrium=equilibrium,
-        standing=standing, cost=cost, solver=dict(solver), guess=dict(guess), path=path, uniform_dt=uniform, **kw,
+        standing=standing, cost=cost, solver=dict(solver), guess=dict(guess), path=path, uniform_dt=uniform,
+        accuracy=accuracy, **kw,
     )  # fmt: skip
-    _check_feasibility(task)
+    if all(getattr(task, k) is not None for k in ("knots", "phase_duration", "flight_duration", "liftoff_force")):
+        check_feasibility(task)  # else once the defaults are known (pdircol.defaults.resolve)
     return task
 
 
-def _check_feasibility(task: Task):
+def _accuracy(table: dict) -> Tolerance:
+    """``[accuracy]``: tolerances of the per-interval rollout error and the number of refinement rounds."""
+    _check_keys(table, ("position", "velocity", "joint_velocity", "max_rounds"), "accuracy")
+    kw = {k: _num(table[k], f"accuracy.{k}", True) for k in ("position", "velocity", "joint_velocity") if k in table}
+    if "max_rounds" in table:
+        n = table["max_rounds"]
+        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+            raise TaskError("accuracy.max_rounds", f"must be an integer >= 0 (refinement rounds), got {n!r}")
+        kw["max_rounds"] = n
+    return Tolerance(**kw)
+
+
+def check_feasibility(task: Task):
     """Reject specifications that no trajectory can satisfy (before building the NLP)."""
     dmin, dmax = task.dt
     intervals = [k - 1 for k in task.knots]
@@ -273,7 +295,7 @@ def _check_feasibility(task: Task):
             )
         if phi < dmin * n:
             raise TaskError("limits.phase_duration", f"phase {i} cannot be shorter than {dmin * n:.3f} s")
-    if task.liftoff_force is not None and task.liftoff_force < 2e-3:
+    if task.liftoff_force < 2e-3:
         raise TaskError("limits.liftoff_force", "must be >= 0.002 N (the smoothed friction cone needs f_z > 0)")
 
 

@@ -12,7 +12,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pinocchio as pin
 
 from . import projected
 from .coordinates import from_pinocchio, to_pinocchio
@@ -107,9 +106,7 @@ class Trajectory:
         kr = kl + 1
         h = self.t[kr] - self.t[kl]
         s = np.clip((ts - self.t[kl]) / h, 0.0, 1.0)[:, None]
-        h = h[:, None]
-        h00, h10, h01, h11 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, -2 * s**3 + 3 * s**2, s**3 - s**2
-        Xs = h00 * X[kl] + h10 * h * F[kl] + h01 * X[kr] + h11 * h * F[kr]
+        Xs = hermite(X[kl], F[kl], X[kr], F[kr], h[:, None], s)
         Us = (1 - s) * self.tau[kl] + s * self.tau[kr]
         phase = self.phase[kl]
         nf = self.robot.nfeet
@@ -191,63 +188,27 @@ class Trajectory:
         return n
 
     def rollout_errors(self, substeps: int = 20, per_interval: bool = False) -> dict:
-        """Executability: from each knot, integrate Pinocchio's constrained dynamics (RK4 on the manifold)
-        with the plan's linearly interpolated torques to the next knot and compare.
+        """Executability (:func:`pdircol.accuracy.rollout_errors`): the worst miss over all intervals when
+        Pinocchio's constrained dynamics are integrated from each knot to the next with the plan's torques; with
+        ``per_interval`` also ``intervals``, a list of ``(knot, position_m, linear_velocity_m_s,
+        joint_velocity_rad_s)``."""
+        from .accuracy import rollout_errors
 
-        Returns the max position error (base and feet, m), linear velocity error (base and feet, world
-        frame, m/s) and joint velocity error (rad/s) over all intervals; with ``per_interval`` also the
-        list ``intervals`` of ``(knot, position_m, linear_velocity_m_s, joint_velocity_rad_s)``.
-        """
-        rows = []
-        r = self.robot
-        m = r.model
-        pos_err = vel_err = joint_err = 0.0
-        for k in range(len(self.t) - 1):
-            if self.phase[k] != self.phase[k + 1]:
-                continue
-            cs = r.contact_set(self.contacts[self.phase[k]])
-            h = (self.t[k + 1] - self.t[k]) / substeps
-            q, v = self.q[k].copy(), self.v[k].copy()
-
-            def acc(q, v, s, k=k, cs=cs):
-                tau = np.zeros(m.nv)
-                tau[6:] = (1 - s) * self.tau[k] + s * self.tau[k + 1]
-                if cs.k == 0:
-                    return pin.aba(m, cs.data, q, v, tau).copy()
-                return pin.constraintDynamics(m, cs.data, q, v, tau, cs.models, cs.datas, r.prox).copy()
-
-            ds = 1.0 / substeps
-            for i in range(substeps):
-                s0 = i * ds
-                k1v, k1a = v, acc(q, v, s0)
-                q2 = pin.integrate(m, q, 0.5 * h * k1v)
-                k2v, k2a = v + 0.5 * h * k1a, acc(q2, v + 0.5 * h * k1a, s0 + 0.5 * ds)
-                q3 = pin.integrate(m, q, 0.5 * h * k2v)
-                k3v, k3a = v + 0.5 * h * k2a, acc(q3, v + 0.5 * h * k2a, s0 + 0.5 * ds)
-                q4 = pin.integrate(m, q, h * k3v)
-                k4v, k4a = v + h * k3a, acc(q4, v + h * k3a, s0 + ds)
-                q = pin.integrate(m, q, h / 6 * (k1v + 2 * k2v + 2 * k3v + k4v))
-                v = v + h / 6 * (k1a + 2 * k2a + 2 * k3a + k4a)
-            qp, vp = self.q[k + 1], self.v[k + 1]
-            pe = np.linalg.norm(r.foot_positions(q) - r.foot_positions(qp), axis=1).max()
-            pos_err = max(pos_err, float(pe), float(np.linalg.norm(q[:3] - qp[:3])))
-            ve = np.linalg.norm(r.foot_velocities(q, v) - r.foot_velocities(qp, vp), axis=1).max()
-            vb = np.linalg.norm(_base_world_velocity(q, v) - _base_world_velocity(qp, vp))
-            vel_err = max(vel_err, float(ve), float(vb))
-            je = float(np.abs(v[6:] - vp[6:]).max())
-            joint_err = max(joint_err, je)
-            rows.append((k, max(float(pe), float(np.linalg.norm(q[:3] - qp[:3]))), max(float(ve), float(vb)), je))
-        out = {"position_m": pos_err, "linear_velocity_m_s": vel_err, "joint_velocity_rad_s": joint_err}
+        e = rollout_errors(self, substeps)
+        out = e.worst()
         if per_interval:
-            out["intervals"] = rows
+            rows = zip(e.knot, e.position, e.velocity, e.joint_velocity, strict=True)
+            out["intervals"] = [(int(k), float(a), float(b), float(c)) for k, a, b, c in rows]
         return out
 
     # files ------------------------------------------------------------------------------------------
-    def save(self, directory, dense: dict | None = None, robot_spec: str | None = None) -> dict:
-        """Write ``trajectory.npz`` (knots + dense samples) and ``trajectory.csv`` (dense) into ``directory``."""
+    def save(self, directory, dense: dict | None = None, robot_spec: str | None = None, mesh=None) -> dict:
+        """Write ``trajectory.npz`` (knots + dense samples, and the time-step bounds of ``mesh`` so that a warm
+        start re-solves on the same mesh) and ``trajectory.csv`` (dense) into ``directory``."""
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
         dense = self.sample() if dense is None else dense
+        extra = {} if mesh is None else {"mesh_dt_lo": mesh.dt_lo, "mesh_dt_hi": mesh.dt_hi}
         np.savez(
             d / "trajectory.npz",
             robot=np.array(robot_spec or self.robot.name),
@@ -255,7 +216,7 @@ class Trajectory:
             tau_limit=self.robot.tau_limit,
             t=self.t, q=self.q, v=self.v, tau=self.tau, contact=self.contact, phase=self.phase,
             t_dense=dense["t"], q_dense=dense["q"], v_dense=dense["v"], a_dense=dense["a"],
-            tau_dense=dense["tau"], contact_dense=dense["contact"], forces_dense=dense["forces"],
+            tau_dense=dense["tau"], contact_dense=dense["contact"], forces_dense=dense["forces"], **extra,
         )  # fmt: skip
         r = self.robot
         header = (
@@ -274,8 +235,15 @@ class Trajectory:
         return dense
 
 
-def _base_world_velocity(q, v):
-    return pin.Quaternion(q[3:7]).normalized().toRotationMatrix() @ v[:3]
+def hermite(x_l, f_l, x_r, f_r, h, s, slope: bool = False):
+    """The cubic Hermite spline of the collocation (matches ``x`` and ``f`` at both knots) at the fraction ``s`` of
+    intervals of length ``h`` (arrays broadcast); with ``slope`` also its time derivative."""
+    s2, s3 = s * s, s * s * s
+    x = (2 * s3 - 3 * s2 + 1) * x_l + (s3 - 2 * s2 + s) * h * f_l + (3 * s2 - 2 * s3) * x_r + (s3 - s2) * h * f_r
+    if not slope:
+        return x
+    dx = (6 * s2 - 6 * s) * (x_l - x_r) / h + (3 * s2 - 4 * s + 1) * f_l + (3 * s2 - 2 * s) * f_r
+    return x, dx
 
 
 def write_json(path, obj):

@@ -35,8 +35,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .coordinates import base_rates, from_pinocchio, to_pinocchio_batch
+from .defaults import DERIVED, resolve
 from .dynamics import FootKinematics, ImpactMap, PhaseDynamics
 from .guess import kinematic_guess
+from .mesh import Mesh
 from .projected import constraint_jacobian
 from .robot import Robot
 from .task import Task
@@ -181,13 +183,19 @@ def _int_columns(rows, n):
 class Transcription:
     """The NLP of a task: sizes, bounds, sparsity, and values/derivatives of objective and constraints."""
 
-    def __init__(self, task: Task, robot: Robot):
+    def __init__(self, task: Task, robot: Robot, mesh: Mesh | None = None):
+        """``task`` with its open options set from the robot (:func:`pdircol.defaults.resolve`); ``mesh``: knots
+        per phase and time-step bounds (default :meth:`Mesh.from_task`)."""
+        task = resolve(task, robot) if any(getattr(task, k) is None for k in DERIVED) else task
         self.task, self.robot = task, robot
+        self.mesh = Mesh.from_task(task) if mesh is None else mesh
+        if len(self.mesh.knots) != task.n_phases:
+            raise ValueError(f"mesh has {len(self.mesh.knots)} phases, the task {task.n_phases}")
         nv, nu = robot.nv, robot.nu
         self.nv, self.nu, self.nx, self.nw = nv, nu, 2 * nv, 2 * nv + nu
         # knots and intervals ---------------------------------------------------------------------
         self.knot_phase, self.phase_knots = [], []
-        for p, n in enumerate(task.knots):
+        for p, n in enumerate(self.mesh.knots):
             start = len(self.knot_phase)
             self.phase_knots.append(np.arange(start, start + n))
             self.knot_phase += [p] * n
@@ -228,6 +236,10 @@ class Transcription:
 
     def v_idx(self, k):
         return np.arange(k * self.nw + self.nv, k * self.nw + self.nx)
+
+    def state_rates(self, y) -> np.ndarray:
+        """``f(x, u)`` at every knot ``(K, nx)`` (the slopes of the collocation spline), at ``y``."""
+        return self._evaluate(y, False)["fK"].copy()
 
     def split(self, y):
         W = y[: self.K * self.nw].reshape(self.K, self.nw)
@@ -272,18 +284,7 @@ class Transcription:
         )
         lb = np.tile(lb_w, self.K)
         ub = np.tile(ub_w, self.K)
-        dt_lo, dt_hi = np.full(self.M, t.dt[0]), np.full(self.M, t.dt[1])
-        if t.swing_dt is not None:  # finer steps while a leg swings: its light dynamics are fast
-            for p, iv in enumerate(self.phase_intervals):
-                if not all(t.contacts[p]):
-                    dt_lo[iv] = max(t.dt[0], t.swing_dt[0])
-                    dt_hi[iv] = min(t.dt[1], t.swing_dt[1])
-        if t.switch_dt is not None:  # the legs' acceleration jumps at lift-off and landing: resolve it finely
-            for p, iv in enumerate(self.phase_intervals):
-                if not all(t.contacts[p]) and len(iv):
-                    for i in {iv[0], iv[-1]}:
-                        dt_lo[i] = max(dt_lo[i], t.switch_dt[0])
-                        dt_hi[i] = min(dt_hi[i], t.switch_dt[1])
+        dt_lo, dt_hi = self.mesh.dt_lo, self.mesh.dt_hi
         lb = np.concatenate([lb, dt_lo])
         ub = np.concatenate([ub, dt_hi])
         # start: at rest, standing
@@ -554,7 +555,7 @@ class Transcription:
         kmc, kpc = km[ci], kp[ci]
         add("v_continuity", [(2, bi, 1) for bi in ci], nv, 0.0, 0.0, lambda ev: ev["V"][kpc] - ev["V"][kmc],
             [(v_cols[kmc], -eye), (v_cols[kpc], eye)])  # fmt: skip
-        if t.liftoff_force is not None:
+        if math.isfinite(t.liftoff_force):
             lift = []  # (boundary = its old phase, foot, row of the foot's vertical force in lambda)
             for bi, b in enumerate(bs):
                 stance = [j for j in range(r.nfeet) if b.old[j]]
@@ -601,7 +602,7 @@ class Transcription:
         sk, sj = _int_columns(speed, 2)
         self._speed_mask = np.zeros((K, r.nfeet), dtype=bool)  # where FootKinematics needs d vel / ds
         self._speed_mask[sk, sj] = True
-        if t.touchdown_speed is not None:  # a landing foot arrives nearly vertically: no sliding at impact
+        if math.isfinite(t.touchdown_speed):  # a landing foot arrives nearly vertically: no sliding at impact
             self._speed_mask[gk, gj] = True
             vt = t.touchdown_speed
             add("touchdown_speed", [(2, bi, 5, j) for bi, j in guards], 2, -vt, vt,

@@ -1,0 +1,113 @@
+"""The time grid of the collocation and its refinement.
+
+A mesh is the number of knots of every phase and bounds on the time step of every interval; the steps themselves
+are decision variables (eq. 3, paper IV.D.1), so the optimizer still finds the phase durations and switching
+times. :meth:`Mesh.from_task` is the first mesh of a task. :func:`refine` splits every interval whose local error
+(:mod:`pdircol.accuracy`) exceeds the tolerance into pieces and carries the solution over to the new mesh as a warm
+start: the collocation's Hermite spline sampled at the new knots, torques linear, as in Betts, *Practical Methods
+for Optimal Control*, sec. 4.7.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .trajectory import hermite
+
+# Halving an interval divided its local error by about 2^2.5 on the minimal tasks (Hermite-Simpson is 4th order for
+# a fixed trajectory, but the optimizer re-plans the motion on the finer mesh); split so that the predicted error
+# lands at TARGET_RATIO of the tolerance, in at most MAX_PIECES pieces per round. Measured over 41 tasks: target
+# 0.5 gives mean 2.45 s of solve time over all rounds, 0.7 (fewer pieces, more rounds) 2.74 s.
+ERROR_ORDER = 2.5
+TARGET_RATIO = 0.5
+MAX_PIECES = 4
+# The pieces of a split interval may grow to this factor over their share of the parent's step (else the optimizer
+# may lengthen them again and undo the refinement), and shrink to half of it below the task's minimum step.
+PIECE_STEP_SLACK = 1.25
+
+
+@dataclass(frozen=True)
+class Mesh:
+    """Knots per phase (both ends; a boundary knot belongs to both phases) and per-interval time-step bounds."""
+
+    knots: tuple[int, ...]
+    dt_lo: np.ndarray  # (n_intervals,)
+    dt_hi: np.ndarray
+
+    @property
+    def n_intervals(self) -> int:
+        return sum(k - 1 for k in self.knots)
+
+    @property
+    def n_instants(self) -> int:
+        """Distinct time instants (the paper's N): knots minus the duplicated boundary knots."""
+        return sum(self.knots) - (len(self.knots) - 1)
+
+    @classmethod
+    def from_task(cls, task) -> Mesh:
+        """The first mesh: ``limits.dt`` everywhere, ``swing_dt`` in phases with a foot in the air and ``switch_dt``
+        on their first and last step."""
+        knots = tuple(int(k) for k in task.knots)
+        lo, hi = [], []
+        for p, n in enumerate(knots):
+            swing = not all(task.contacts[p])
+            for i in range(n - 1):
+                a, b = task.dt
+                if swing and task.swing_dt is not None:
+                    a, b = max(a, task.swing_dt[0]), min(b, task.swing_dt[1])
+                if swing and task.switch_dt is not None and i in (0, n - 2):
+                    a, b = max(a, task.switch_dt[0]), min(b, task.switch_dt[1])
+                lo.append(a)
+                hi.append(b)
+        return cls(knots, np.array(lo, dtype=float), np.array(hi, dtype=float))
+
+
+def pieces(ratio: np.ndarray, phase_intervals, uniform: bool) -> np.ndarray:
+    """Pieces to split each interval into, from its error ratio (error / tolerance): 1 where it is within tolerance.
+    With ``uniform`` time steps a phase is split evenly (every interval into the most pieces any of them needs)."""
+    n = np.ones(len(ratio), dtype=int)
+    bad = ratio > 1.0
+    n[bad] = [min(MAX_PIECES, max(2, math.ceil((r / TARGET_RATIO) ** (1.0 / ERROR_ORDER)))) for r in ratio[bad]]
+    if uniform:
+        for iv in phase_intervals:
+            if len(iv):
+                n[iv] = n[iv].max()
+    return n
+
+
+def refine(tr, y: np.ndarray, ratio: np.ndarray) -> tuple[Mesh, np.ndarray]:
+    """Split the intervals of ``tr``'s mesh with ``ratio > 1`` and move the solution ``y`` onto the new mesh.
+
+    Returns the new mesh and the warm start on it: old knots unchanged, new knots on the Hermite spline of their
+    interval (the state the collocation itself assumes there), torques interpolated linearly, each piece's step the
+    parent's share.
+    """
+    mesh = tr.mesh
+    n = pieces(ratio, tr.phase_intervals, tr.task.uniform_dt)
+    S, V, U, DT = tr.split(y)
+    X = np.concatenate([S, V], axis=1)
+    F = tr.state_rates(y)
+    W, dts, lo, hi, knots = [], [], [], [], []
+    for p, ks in enumerate(tr.phase_knots):
+        W.append(np.concatenate([X[ks[0]], U[ks[0]]]))
+        for m in tr.phase_intervals[p]:
+            kl, h, c = tr.interval_left[m], DT[m], n[m]
+            for i in range(1, c + 1):
+                s = i / c
+                x = X[kl + 1] if i == c else hermite(X[kl], F[kl], X[kl + 1], F[kl + 1], h, s)
+                W.append(np.concatenate([x, (1 - s) * U[kl] + s * U[kl + 1]]))
+            dts += [h / c] * c
+            if c == 1:
+                lo.append(mesh.dt_lo[m])
+                hi.append(mesh.dt_hi[m])
+            else:
+                a = min(mesh.dt_lo[m], 0.5 * h / c)
+                lo += [a] * c
+                hi += [max(PIECE_STEP_SLACK * h / c, a)] * c
+        knots.append(int(n[tr.phase_intervals[p]].sum()) + 1)
+    new = Mesh(tuple(knots), np.array(lo), np.array(hi))
+    y_new = np.concatenate([np.asarray(W).ravel(), dts])
+    return new, y_new
