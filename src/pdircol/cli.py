@@ -144,6 +144,9 @@ def _cmd_plan(args) -> int:
     rep = result.report
     if args.plots:
         _write_plots(out)
+    if args.quiet:  # the notes are worth a line even without progress output
+        for line in rep.get("assumptions", []):
+            print(f"pdircol: note: {line}", file=sys.stderr)
     print(summary_line(rep, out))
     return 0 if rep["converged"] and rep["accurate"] else 1
 

@@ -13,7 +13,7 @@ phase_duration      [0.5 T, inf]                   0.12 s      a step takes a me
 flight_duration     [2 sqrt(2 0.03 h / g), inf]    0.12 s      a real flight: the base rises >= 3 % of h ballistically
 swing_height        0.08 h                         0.046 m     swing feet are lifted at mid-swing (no scuffing)
 touchdown_speed     0.15 sqrt(g h)                 0.36 m/s    landing feet arrive nearly vertically (no sliding)
-liftoff_force       1e-4 m g (>= 0.002 N)          0.085 N     a foot is unloaded before it lifts (paper VI.A.1)
+liftoff_force       1e-4 m g (>= 2 eps / mu)       0.085 N     a foot is unloaded before it lifts (paper VI.A.1)
 nodes               stance 4, swing 5, flight 7    (intervals) a start only: mesh refinement adds what accuracy needs
 =================== ============================== =========== =========================================================
 
@@ -29,6 +29,7 @@ import math
 
 import numpy as np
 
+from .friction import DEFAULT_FRICTION, min_normal_force
 from .robot import Robot
 from .task import Task, check_feasibility
 
@@ -37,7 +38,7 @@ FLIGHT_APEX_H = 0.03  # x h: the ballistic rise of the base in the shortest flig
 SWING_HEIGHT_H = 0.08  # x h
 TOUCHDOWN_SPEED = 0.15  # x sqrt(g h)
 LIFTOFF_FORCE_WEIGHT = 1e-4  # x m g
-LIFTOFF_FORCE_MIN = 2e-3  # N: the smoothed friction cone needs f_z > 0 (task check)
+LIFTOFF_FORCE_CONE = 2.0  # x the smallest normal force of the smoothed cone (friction.min_normal_force)
 INTERVALS = {"stance": 4, "swing": 5, "flight": 7}  # first mesh, per phase kind
 
 DERIVED = ("phase_duration", "flight_duration", "swing_height", "touchdown_speed", "liftoff_force", "knots")
@@ -48,8 +49,9 @@ def phase_kind(mask) -> str:
     return "stance" if all(mask) else "flight" if not any(mask) else "swing"
 
 
-def derived_values(robot: Robot, contacts) -> dict:
-    """The default of every option of :data:`DERIVED` for ``robot`` and the contact sequence."""
+def derived_values(robot: Robot, contacts, mu: float = DEFAULT_FRICTION) -> dict:
+    """The default of every option of :data:`DERIVED` for ``robot``, the contact sequence and the friction
+    coefficient ``mu``."""
     h, g = robot.leg_height, robot.gravity
     T = math.sqrt(h / g)
     return {
@@ -57,7 +59,7 @@ def derived_values(robot: Robot, contacts) -> dict:
         "flight_duration": (2.0 * math.sqrt(2.0 * FLIGHT_APEX_H * h / g), math.inf),
         "swing_height": SWING_HEIGHT_H * h,
         "touchdown_speed": TOUCHDOWN_SPEED * math.sqrt(g * h),
-        "liftoff_force": max(LIFTOFF_FORCE_MIN, LIFTOFF_FORCE_WEIGHT * robot.mass * g),
+        "liftoff_force": max(LIFTOFF_FORCE_CONE * min_normal_force(mu), LIFTOFF_FORCE_WEIGHT * robot.mass * g),
         "knots": [INTERVALS[phase_kind(m)] + 1 for m in contacts],
     }
 
@@ -65,7 +67,7 @@ def derived_values(robot: Robot, contacts) -> dict:
 def resolve(task: Task, robot: Robot) -> Task:
     """The task with every option it leaves open set from :func:`derived_values`, and checked for feasibility
     (:class:`~pdircol.errors.TaskError` naming the field)."""
-    values = derived_values(robot, task.contacts)
+    values = derived_values(robot, task.contacts, task.friction)
     filled = {k: v for k, v in values.items() if getattr(task, k) is None}
     out = dataclasses.replace(task, **filled, derived=tuple(sorted(filled)))
     # a derived minimum duration yields to the task's own mesh (nodes and steps given): at most 90 % of the

@@ -234,6 +234,9 @@ def plan(task: Task, out: str | Path | None = None, warm: str | None = None, opt
     ``trajectory.csv``. ``progress``: IPOPT's iterations and one line per refinement round on stderr."""
     t0 = time.perf_counter()
     robot = load_robot(task.robot, task.feet, standing=task.standing, torque_limit=task.torque)
+    if progress:
+        for line in robot.assumptions:
+            print(f"pdircol: note: {line}", file=sys.stderr)
     task = resolve(task, robot)
     mesh, y0 = warm_start(task, robot, warm) if warm else (None, None)
     tr = Transcription(task, robot, mesh)
@@ -249,7 +252,8 @@ def plan(task: Task, out: str | Path | None = None, warm: str | None = None, opt
     checks["rollout_joint_velocity_error_max_rad_s"] = worst["joint_velocity_rad_s"]
     accurate = bool(errors.ratio(task.accuracy).max(initial=0.0) <= 1.0)
     extra = {"robot": task.robot, "warm_start": warm, "friction": task.friction, "refinement": rounds,
-             "accuracy": task.accuracy.as_dict(), "limits_used": limits_used(task, robot)}  # fmt: skip
+             "accuracy": task.accuracy.as_dict(), "limits_used": limits_used(task, robot),
+             "assumptions": list(robot.assumptions)}  # fmt: skip
     report = make_report(task, res, traj, checks, extra)
     report["accurate"] = accurate if res.converged else False
     if res.converged and not accurate:

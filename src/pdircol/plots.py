@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from . import friction
+
 
 def _mpl():
     import matplotlib
@@ -123,7 +125,7 @@ def _finish(fig, ax_list, t, contact, path, title):
     plt.close(fig)
 
 
-def plot_plan(run_dir, robot, mu: float = 0.4, track_log=None) -> list:
+def plot_plan(run_dir, robot, mu: float = friction.DEFAULT_FRICTION, track_log=None) -> list:
     """All plan figures into ``run_dir/plots``; returns the paths."""
     from pathlib import Path
 
@@ -219,9 +221,7 @@ def plot_plan(run_dir, robot, mu: float = 0.4, track_log=None) -> list:
     # friction-cone usage
     fig, ax = plt.subplots(1, 1, figsize=(10, 3.5), constrained_layout=True)
     for j, f in enumerate(feet):
-        fz = forces[:, j, 2]
-        use = np.where(contact[:, j] & (fz > 1e-6), np.hypot(forces[:, j, 0], forces[:, j, 1]) / (mu * np.maximum(fz,
-                       1e-9)), np.nan)  # fmt: skip
+        use = np.where(contact[:, j], friction.usage(forces[:, j], mu), np.nan)
         ax.plot(t, use, f"C{j}", lw=1.4, label=f)
     ax.axhline(1.0, color="r", ls="--", lw=1, label="cone boundary")
     ax.set(xlabel="time [s]", ylabel=f"|f_xy| / (mu f_z), mu = {mu:g}", ylim=(0, 1.1))
@@ -240,7 +240,7 @@ def write_plots(run_dir) -> list:
     npz = plan_file(run_dir)
     d = npz.parent
     robot, _ = robot_of_plan(npz)
-    mu = 0.4  # the default of the task files, for plans written before report.json recorded it
+    mu = friction.DEFAULT_FRICTION  # for plans written before report.json recorded it
     if (d / "report.json").is_file():
         mu = json.loads((d / "report.json").read_text()).get("friction", mu)
     log = np.load(d / "track.npz") if (d / "track.npz").is_file() else None

@@ -55,6 +55,7 @@ class Robot:
     collision_model: pin.GeometryModel | None = None
     visual_model: pin.GeometryModel | None = None
     prox: pin.ProximalSettings = field(default_factory=lambda: pin.ProximalSettings(1e-12, 1e-12, 0, 1))
+    assumptions: list = field(default_factory=list)  # what load_robot assumed about the model, one line each
     _contact_sets: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self):
@@ -92,13 +93,7 @@ class Robot:
     def hip_joints(self) -> list[int]:
         """For every foot, the first joint of its leg (the joint on the path to the root whose parent is the
         floating base)."""
-        hips = []
-        for fid in self.foot_ids:
-            j = self.model.frames[fid].parentJoint
-            while self.model.parents[j] > 1:
-                j = self.model.parents[j]
-            hips.append(j)
-        return hips
+        return [chain[0] for chain in _leg_chains(self)]
 
     @property
     def leg_height(self) -> float:
@@ -241,25 +236,13 @@ def load_robot(
         if standing.shape != (nu,):
             raise TaskError("robot.standing", f"needs {nu} joint angles (model order), got {standing.size}")
         q_stand[7:] = standing
-    q_stand[3:7] = [0, 0, 0, 1]
-    # Put the ground at z = 0 for the contact frames at the standing configuration.
-    data = model.createData()
-    pin.framesForwardKinematics(model, data, q_stand)
-    z = np.array([data.oMf[f].translation[2] for f in foot_ids])
-    if np.ptp(z) > 0.02:
-        raise TaskError(
-            "robot.standing",
-            f"feet are not level at the standing configuration (heights differ by {np.ptp(z):.3f} m)",
-        )
-    q_stand[2] -= z.mean()
-    q_stand[:2] = 0.0
+    q_stand = _level(model, foot_ids, q_stand)
 
-    if torque_limit is None:
-        tau_limit = np.array(model.effortLimit[6:], dtype=float)
-    else:
+    tau_limit = None
+    if torque_limit is not None:
         tau_limit = np.broadcast_to(np.asarray(torque_limit, dtype=float), (nu,)).copy()
-    if np.any(~np.isfinite(tau_limit)) or np.any(tau_limit <= 0):
-        raise TaskError("limits.torque", "the model has no finite torque limits; set limits.torque in the task")
+        if np.any(~np.isfinite(tau_limit)) or np.any(tau_limit <= 0):
+            raise TaskError("limits.torque", "torque limits must be finite and positive")
     q_lower = np.array(model.lowerPositionLimit[7:], dtype=float)
     q_upper = np.array(model.upperPositionLimit[7:], dtype=float)
     bad = ~(np.isfinite(q_lower) & np.isfinite(q_upper) & (q_lower < q_upper))
@@ -267,13 +250,13 @@ def load_robot(
     v_limit = np.array(model.velocityLimit[6:], dtype=float)
     v_limit[~np.isfinite(v_limit) | (v_limit <= 0)] = 100.0
 
-    return Robot(
+    robot = Robot(
         name=spec,
         model=model,
         feet=list(feet),
         foot_ids=foot_ids,
         q_stand=q_stand,
-        tau_limit=tau_limit,
+        tau_limit=np.array(model.effortLimit[6:], dtype=float) if tau_limit is None else tau_limit,
         q_lower=q_lower,
         q_upper=q_upper,
         v_limit=v_limit,
@@ -281,3 +264,125 @@ def load_robot(
         collision_model=collision_model,
         visual_model=visual_model,
     )
+    if standing is None:
+        _assume_standing(robot)
+    if tau_limit is None:
+        _assume_torque_limits(robot)
+    return robot
+
+
+def _level(model, foot_ids, q: np.ndarray) -> np.ndarray:
+    """``q`` with the base upright over the origin and lowered so that the feet are at ``z = 0``."""
+    q = q.copy()
+    q[3:7] = [0, 0, 0, 1]
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, q)
+    z = np.array([data.oMf[f].translation[2] for f in foot_ids])
+    if np.ptp(z) > 0.02:
+        raise TaskError(
+            "robot.standing",
+            f"feet are not level at the standing configuration (heights differ by {np.ptp(z):.3f} m)",
+        )
+    q[2] -= z.mean()
+    q[:2] = 0.0
+    return q
+
+
+# A standing pose is reasonable when every leg is bent (the smallest singular value of its foot Jacobian is at least
+# STRAIGHT_LEG of the hip height: HyQ, ANYmal, Go1, A1, Solo12, B1, Go2 stand at 0.27-0.54, their straight neutral
+# poses at 0-0.06) and its foot is below its hip (horizontal offset < hip height: 0.2-0.4 for those).
+STRAIGHT_LEG = 0.15
+CROUCH = 0.7  # crouched standing: hips at this fraction of the stretched leg above the feet (those robots: 0.6-0.75)
+# Torque limits are implausible above TORQUE_IMPLAUSIBLE m g h per joint; then ASSUMED_TORQUE m g h is used (the
+# effort limits of HyQ, ANYmal, Go1 and A1 are 0.30, 0.56, 0.73-1.09 and 1.01 m g h; solo12's URDF says 189).
+TORQUE_IMPLAUSIBLE = 10.0
+ASSUMED_TORQUE = 0.7
+
+
+def _leg_chains(robot: Robot) -> list[list[int]]:
+    """Joint ids of every leg, from the hip to the foot."""
+    m = robot.model
+    chains = []
+    for fid in robot.foot_ids:
+        j, chain = m.frames[fid].parentJoint, []
+        while j > 1:
+            chain.append(j)
+            j = m.parents[j]
+        chains.append(chain[::-1])
+    return chains
+
+
+def _stands_reasonably(robot: Robot) -> bool:
+    m, d = robot.model, robot.model.createData()
+    pin.computeJointJacobians(m, d, robot.q_stand)
+    pin.framesForwardKinematics(m, d, robot.q_stand)
+    for fid, chain in zip(robot.foot_ids, _leg_chains(robot), strict=True):
+        hip, foot = d.oMi[chain[0]].translation, d.oMf[fid].translation
+        dz, dxy = hip[2] - foot[2], float(np.linalg.norm(hip[:2] - foot[:2]))
+        cols = [m.joints[j].idx_v for j in chain]
+        J = pin.getFrameJacobian(m, d, fid, pin.LOCAL_WORLD_ALIGNED)[:3, cols]
+        if dz <= 0 or dxy > dz or np.linalg.svd(J, compute_uv=False).min() < STRAIGHT_LEG * dz:
+            return False
+    return True
+
+
+def _assume_standing(robot: Robot) -> None:
+    """If the model's standing pose is not a reasonable stance (straight legs, e.g. ``pin.neutral`` of a URDF, or
+    feet not below the hips), crouch by inverse kinematics: each foot below its hip, keeping its lateral offset, the
+    hips :data:`CROUCH` of the stretched leg above the feet. Says so in ``robot.assumptions``."""
+    if _stands_reasonably(robot):
+        return
+    from .coordinates import from_pinocchio
+    from .guess import inverse_kinematics
+
+    m, d = robot.model, robot.model.createData()
+    pin.framesForwardKinematics(m, d, robot.q_stand)
+    chains = _leg_chains(robot)
+    targets = []
+    for fid, chain in zip(robot.foot_ids, chains, strict=True):
+        pts = [d.oMi[j].translation for j in chain] + [d.oMf[fid].translation]
+        reach = sum(float(np.linalg.norm(b - a)) for a, b in zip(pts[:-1], pts[1:], strict=True))
+        hip, foot = pts[0], pts[-1]
+        targets.append([hip[0], foot[1], hip[2] - CROUCH * reach])
+    targets = np.array(targets)
+    base = from_pinocchio(robot.q_stand)[:6]
+    best = None
+    for sign in (1.0, -1.0):  # bend the knees either way; keep the pose that reaches the targets within limits
+        q0 = robot.q_stand[7:].copy()
+        for chain in chains:
+            if len(chain) >= 2:
+                q0[m.joints[chain[-1]].idx_q - 7] += 0.8 * sign
+                q0[m.joints[chain[-2]].idx_q - 7] -= 0.4 * sign
+        q0 = np.clip(q0, robot.q_lower, robot.q_upper)
+        qj = inverse_kinematics(robot, base, targets, q0)
+        q = robot.q_stand.copy()
+        q[7:] = qj
+        pin.framesForwardKinematics(m, d, q)
+        err = max(float(np.linalg.norm(d.oMf[f].translation - t)) for f, t in zip(robot.foot_ids, targets,
+                                                                                   strict=True))  # fmt: skip
+        if best is None or err < best[0] - 1e-6:
+            best = (err, q)
+    q = _level(m, robot.foot_ids, best[1])
+    robot.q_stand = q
+    robot.assumptions.append(
+        f"robot.standing: the model's standing pose has straight legs or feet not under the hips; assumed a crouch "
+        f"with the hips {robot.leg_height:.3f} m above the feet (set robot.standing to choose one)"
+    )
+
+
+def _assume_torque_limits(robot: Robot) -> None:
+    """Without ``limits.torque``: the model's effort limits, unless missing or far above what the robot's weight
+    and legs need (:data:`TORQUE_IMPLAUSIBLE` m g h); then :data:`ASSUMED_TORQUE` m g h, said in
+    ``robot.assumptions``."""
+    need = robot.mass * robot.gravity * robot.leg_height
+    tau = robot.tau_limit
+    if np.all(np.isfinite(tau)) and np.all(tau > 0) and tau.max() <= TORQUE_IMPLAUSIBLE * need:
+        return
+    was = "none" if not np.all(np.isfinite(tau) & (tau > 0)) else f"up to {tau.max():.0f} Nm"
+    robot.tau_limit = np.full(robot.nu, ASSUMED_TORQUE * need)
+    robot.assumptions.append(
+        f"limits.torque: the model's effort limits ({was}) are implausible for {robot.mass:.1f} kg on "
+        f"{robot.leg_height:.2f} m legs; assumed {robot.tau_limit[0]:.1f} Nm per joint (set limits.torque)"
+    )
+
+

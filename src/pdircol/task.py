@@ -12,8 +12,10 @@ from pathlib import Path
 
 from .accuracy import Tolerance
 from .errors import TaskError
+from .friction import DEFAULT_FRICTION, min_normal_force
 
 INF = math.inf
+LIFTOFF_MARGIN = 1.5  # a lift-off force bound this far above the cone's smallest normal force
 GOAL_KEYS = ("x", "y", "z", "roll_deg", "pitch_deg", "yaw_deg")
 
 
@@ -30,7 +32,7 @@ class Task:
     equilibrium: bool = False  # end in static equilibrium: also zero base acceleration at the final knot
     standing: list[float] | None = None
     torque: float | list[float] | None = None
-    friction: float = 0.4
+    friction: float = DEFAULT_FRICTION
     dt: tuple[float, float] = (0.005, 0.1)
     swing_dt: tuple[float, float] | None = None  # time-step bounds in phases with a foot in the air
     touchdown_speed: float | None = None  # max horizontal speed of a landing foot just before impact (m/s); inf: off
@@ -295,8 +297,10 @@ def check_feasibility(task: Task):
             )
         if phi < dmin * n:
             raise TaskError("limits.phase_duration", f"phase {i} cannot be shorter than {dmin * n:.3f} s")
-    if task.liftoff_force < 2e-3:
-        raise TaskError("limits.liftoff_force", "must be >= 0.002 N (the smoothed friction cone needs f_z > 0)")
+    fmin = LIFTOFF_MARGIN * min_normal_force(task.friction)
+    if task.liftoff_force < fmin:
+        raise TaskError("limits.liftoff_force", f"must be >= {fmin:.4f} N: the smoothed friction cone needs "
+                        f"f_z >= {min_normal_force(task.friction):.4f} N at mu = {task.friction}")  # fmt: skip
 
 
 def load_task(path: str | Path) -> Task:

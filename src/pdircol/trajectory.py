@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import projected
+from . import friction, projected
 from .coordinates import from_pinocchio, to_pinocchio
 from .dynamics import PhaseDynamics
 from .errors import PdircolError
@@ -156,11 +156,9 @@ class Trajectory:
                 touchdown.setdefault(key, p[j].copy())
                 drift = max(drift, float(np.linalg.norm(p[j] - touchdown[key])))
                 speed = max(speed, float(np.linalg.norm(vel[j])))
-                f = lam[k][i]
-                margin = min(margin, float(mu * f[2] - np.hypot(f[0], f[1])))
+                margin = min(margin, float(friction.margin(lam[k][i], mu)))
         stance_dense = dense["contact"]
-        fd = dense["forces"]
-        m_dense = mu * fd[..., 2] - np.hypot(fd[..., 0], fd[..., 1])
+        m_dense = friction.margin(dense["forces"], mu)
         if stance_dense.any():
             margin = min(margin, float(m_dense[stance_dense].min()))
         pen_knots = max(float(-r.foot_positions(q)[:, 2].min()) for q in self.q)

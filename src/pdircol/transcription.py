@@ -37,6 +37,7 @@ import numpy as np
 from .coordinates import base_rates, from_pinocchio, to_pinocchio_batch
 from .defaults import DERIVED, resolve
 from .dynamics import FootKinematics, ImpactMap, PhaseDynamics
+from .friction import smoothed_cone
 from .guess import kinematic_guess
 from .mesh import Mesh
 from .projected import constraint_jacobian
@@ -46,7 +47,6 @@ from .task import Task
 # Default cost weights are zero: the paper notes that "even no cost works", and with IPOPT's L-BFGS Hessian a
 # regularising cost multiplies the iterations (measured: jump 53 -> >400 with 1e-3 |v|^2 + 1e-5 |tau|^2).
 DEFAULT_COST = {"joint_velocity": 0.0, "torque": 0.0, "base_acceleration": 0.0, "torque_rate": 0.0}
-CONE_EPS = 1e-3  # smoothing of |f_xy| in the friction cone (N): sqrt(fx^2 + fy^2 + eps^2) - mu fz <= 0
 
 
 @dataclass
@@ -644,15 +644,9 @@ class Transcription:
         return groups
 
     def _cone(self, lam):
-        """eq. 25, smoothed, for ``lam (n, 3 nst)``: rows ``(n, nst)`` and their gradients w.r.t. each foot's
-        force ``(n, nst, 3)``."""
-        L = lam.reshape(lam.shape[0], -1, 3)
-        nrm = np.sqrt(L[..., 0] ** 2 + L[..., 1] ** 2 + CONE_EPS**2)
-        grad = np.empty_like(L)
-        grad[..., 0] = L[..., 0] / nrm
-        grad[..., 1] = L[..., 1] / nrm
-        grad[..., 2] = -self.mu
-        return nrm - self.mu * L[..., 2], grad
+        """eq. 25, smoothed (:func:`pdircol.friction.smoothed_cone`), for ``lam (n, 3 nst)``: rows ``(n, nst)`` and
+        their gradients w.r.t. each foot's force ``(n, nst, 3)``."""
+        return smoothed_cone(lam.reshape(lam.shape[0], -1, 3), self.mu)
 
     def _cone_gradient(self, lam, dlam):
         """Cone rows' derivatives ``(n, nst, c)`` from ``dlam (n, 3 nst, c)``, the forces' derivatives."""

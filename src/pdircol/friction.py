@@ -1,0 +1,40 @@
+"""The friction cone of a point contact (paper eq. 25): the one owner of the friction coefficient's default, of the
+cone's smoothing and of its formulas (the NLP's smoothed constraint; the checks' and plots' margin and usage).
+
+Forces ``f = [fx, fy, fz]`` are world-aligned and act on the robot (``fz > 0``: the ground pushes up).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+DEFAULT_FRICTION = 0.4  # paper VI: "we typically use mu = 0.4"
+CONE_EPS = 1e-3  # N: the NLP's cone is sqrt(fx^2 + fy^2 + eps^2) - mu fz <= 0 (differentiable at f_xy = 0)
+
+
+def min_normal_force(mu: float) -> float:
+    """The smallest normal force the smoothed cone admits, ``eps / mu`` (N): a bound on ``fz`` below it (e.g. a
+    lift-off force) contradicts the cone."""
+    return CONE_EPS / mu
+
+
+def smoothed_cone(f: np.ndarray, mu: float) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. 25, smoothed, for forces ``f (..., 3)``: the constraint values ``(...)`` (<= 0 inside) and their
+    gradients with respect to each force ``(..., 3)``."""
+    nrm = np.sqrt(f[..., 0] ** 2 + f[..., 1] ** 2 + CONE_EPS**2)
+    grad = np.empty_like(f)
+    grad[..., 0] = f[..., 0] / nrm
+    grad[..., 1] = f[..., 1] / nrm
+    grad[..., 2] = -mu
+    return nrm - mu * f[..., 2], grad
+
+
+def margin(f: np.ndarray, mu: float) -> np.ndarray:
+    """``mu fz - |f_xy|`` (N), >= 0 inside the (exact) cone."""
+    return mu * f[..., 2] - np.hypot(f[..., 0], f[..., 1])
+
+
+def usage(f: np.ndarray, mu: float) -> np.ndarray:
+    """``|f_xy| / (mu fz)``: 0 for a vertical force, 1 on the cone (NaN where ``fz <= 0``)."""
+    fz = f[..., 2]
+    return np.where(fz > 1e-6, np.hypot(f[..., 0], f[..., 1]) / (mu * np.maximum(fz, 1e-9)), np.nan)

@@ -1,0 +1,55 @@
+"""Models whose limits or standing pose make no sense: detected, replaced by a plausible assumption, said in one
+line (``robot.assumptions``)."""
+
+import dataclasses
+import os
+
+import example_robot_data as erd
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from pdircol.robot import ASSUMED_TORQUE, CROUCH, _leg_chains, _stands_reasonably, load_robot
+
+HYQ_FEET = ["lf_foot", "rf_foot", "lh_foot", "rh_foot"]
+SOLO_FEET = ["FL_FOOT", "FR_FOOT", "HL_FOOT", "HR_FOOT"]
+
+
+def test_plausible_models_are_taken_as_they_are(hyq):
+    r = load_robot("hyq", HYQ_FEET)
+    assert r.assumptions == [] and np.all(r.tau_limit == 150.0)
+    assert hyq.assumptions == [] and np.all(hyq.tau_limit == 120.0)  # limits.torque given
+
+
+def test_implausible_torque_limits_are_replaced():
+    r = load_robot("solo12", SOLO_FEET)
+    assert np.all(r.model.effortLimit[6:] == 1000.0)  # what the URDF says for a 2.5 kg robot
+    need = r.mass * r.gravity * r.leg_height
+    np.testing.assert_allclose(r.tau_limit, ASSUMED_TORQUE * need)
+    assert 2.0 < r.tau_limit[0] < 6.0  # Solo12's real motors give about 2.7 Nm
+    assert len(r.assumptions) == 1 and r.assumptions[0].startswith("limits.torque:") and "1000" in r.assumptions[0]
+    assert load_robot("solo12", SOLO_FEET, torque_limit=2.7).assumptions == []
+
+
+@pytest.fixture(scope="module")
+def hyq_urdf():
+    path = os.path.realpath(erd.load("hyq").urdf)
+    return path, load_robot(path, HYQ_FEET)
+
+
+def test_straight_legged_urdf_gets_a_crouched_standing_pose(hyq_urdf):
+    path, r = hyq_urdf
+    assert not _stands_reasonably(dataclasses.replace(r, q_stand=pin.neutral(r.model)))  # straight legs
+    assert _stands_reasonably(r)
+    assert len(r.assumptions) == 1 and r.assumptions[0].startswith("robot.standing:")
+    d = r.model.createData()
+    pin.framesForwardKinematics(r.model, d, r.q_stand)
+    for fid, chain in zip(r.foot_ids, _leg_chains(r), strict=True):
+        foot, hip = d.oMf[fid].translation, d.oMi[chain[0]].translation
+        assert abs(foot[2]) < 1e-6  # feet on the ground
+        assert abs(foot[0] - hip[0]) < 1e-3  # below the hip
+    assert r.leg_height == pytest.approx(CROUCH * 0.776, rel=0.02)  # HyQ's stretched leg: 0.776 m of segments
+    assert np.all(r.q_stand[7:] >= r.q_lower) and np.all(r.q_stand[7:] <= r.q_upper)
+    # an explicit standing pose is kept
+    given = load_robot(path, HYQ_FEET, standing=load_robot("hyq", HYQ_FEET).q_stand[7:].tolist())
+    assert given.assumptions == []
