@@ -1,5 +1,6 @@
-"""How much the solve depends on round-off: iterations and solve time from the default initial guess and from
-copies of it perturbed by a relative 1e-9 (IPOPT's L-BFGS path is sensitive to round-off).
+"""How much the solve depends on round-off: iterations and solve time (all refinement rounds included) from the
+default initial guess and from copies of it perturbed by a relative 1e-9 (IPOPT's L-BFGS path is sensitive to
+round-off).
 
 python bench/start_sensitivity.py                       # jump_forward and trot, 5 starts each
 python bench/start_sensitivity.py tasks/walk.toml --starts 3 --json bench/start_sensitivity.json
@@ -14,8 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pdircol.plan import build, solver_options
-from pdircol.solver import solve
+from pdircol.plan import build, solve_accurately, solver_options
 from pdircol.task import load_task
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -38,19 +38,21 @@ def main():
     args = ap.parse_args()
     paths = [Path(p) for p in args.tasks] or [ROOT / "tasks" / "jump_forward.toml", ROOT / "tasks" / "trot.toml"]
     rows = []
-    print(f"{'task':>16} | {'iterations':>28} | {'median':>6} | {'solve s (median)':>16} | {'max s':>6} | converged")
+    print(f"{'task':>16} | {'iterations':>28} | {'median':>6} | {'solve s (median)':>16} | {'max s':>6} | accurate")
     for path in paths:
-        task = load_task(path)
-        _, tr = build(task)
+        robot, tr = build(load_task(path))
+        task, opts = tr.task, solver_options(tr.task)
         y0 = tr.initial_guess()
-        its, times, ok = [], [], []
+        its, times, ok, rounds = [], [], [], []
         for y in starts(y0, tr.lb, tr.ub, args.starts, args.scale):
-            r = solve(tr, y, options=solver_options(task), progress=False)
+            tr_end, r, errors, recs = solve_accurately(task, robot, tr, y, opts, opts, progress=False)
             its.append(r.iterations)
             times.append(r.solve_time_s)
-            ok.append(r.converged)
-        row = {"task": task.name, "scale": args.scale, "iterations": its, "solve_s": times, "converged": ok,
-               "median_iterations": float(np.median(its)), "median_solve_s": float(np.median(times))}  # fmt: skip
+            ok.append(bool(r.converged and errors.ratio(task.accuracy).max(initial=0.0) <= 1.0))
+            rounds.append(len(recs))
+        row = {"task": task.name, "scale": args.scale, "iterations": its, "solve_s": times, "accurate": ok,
+               "rounds": rounds, "median_iterations": float(np.median(its)),
+               "median_solve_s": float(np.median(times))}  # fmt: skip
         rows.append(row)
         print(f"{task.name:>16} | {' '.join(map(str, its)):>28} | {row['median_iterations']:6.0f} | "
               f"{row['median_solve_s']:16.2f} | {max(times):6.2f} | {sum(ok)}/{len(ok)}", flush=True)  # fmt: skip

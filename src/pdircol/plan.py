@@ -158,17 +158,15 @@ def solve_accurately(task: Task, robot: Robot, tr: Transcription, y0, options: d
     """
     tol = task.accuracy
     res = solve(tr, y0=y0, options=first_options, progress=progress, build_start=build_start)
-    rounds, totals = [], [0, 0.0, 0.0, 0.0]
+    rounds, spent = [], []  # spent: the SolveResult of every round, kept or not
     split = 0
     while True:
+        spent.append(res)
         errors = rollout_errors(Trajectory.from_solution(tr, res.y))
         ratio = errors.ratio(tol)
-        rec = _round_record(len(rounds), tr, res, errors, ratio, split)
-        rounds.append(rec)
-        totals = [totals[0] + res.iterations, totals[1] + res.solve_time_s, totals[2] + res.build_time_s,
-                  totals[3] + res.timing.get("evaluation_s", 0.0)]  # fmt: skip
+        rounds.append(_round_record(len(rounds), tr, res, errors, ratio, split))
         if progress:
-            print(_round_line(rec), file=sys.stderr, flush=True)
+            print(_round_line(rounds[-1]), file=sys.stderr, flush=True)
         if not res.converged or ratio.max(initial=0.0) <= 1.0 or len(rounds) > tol.max_rounds:
             break
         t_build = time.perf_counter()
@@ -178,19 +176,19 @@ def solve_accurately(task: Task, robot: Robot, tr: Transcription, y0, options: d
         res_next = solve(tr_next, y0=y_next, options=REFINE_START_OPTIONS | options, progress=progress,
                          build_start=t_build)  # fmt: skip
         if not res_next.converged:  # keep the converged (if inaccurate) plan of the round before
+            spent.append(res_next)
             rec = _round_record(len(rounds), tr_next, res_next, errors, ratio, split)
             rec.update(max_error=None, max_error_ratio=None, intervals_over_tolerance=None, kept=False)
             rounds.append(rec)
-            totals = [totals[0] + res_next.iterations, totals[1] + res_next.solve_time_s,
-                      totals[2] + res_next.build_time_s, totals[3]]  # fmt: skip
             if progress:
                 print(f"pdircol: round {rec['round']}: {res_next.status} after {res_next.iterations} iterations; "
                       f"keeping round {rec['round'] - 1}", file=sys.stderr, flush=True)  # fmt: skip
             break
         tr, res = tr_next, res_next
-    timing = dict(res.timing, evaluation_s=totals[3])
-    total = dataclasses.replace(res, iterations=totals[0], solve_time_s=totals[1], build_time_s=totals[2],
-                                timing=timing)  # fmt: skip
+    timing = dict(res.timing, evaluation_s=sum(r.timing.get("evaluation_s", 0.0) for r in spent))
+    total = dataclasses.replace(res, iterations=sum(r.iterations for r in spent),
+                                solve_time_s=sum(r.solve_time_s for r in spent),
+                                build_time_s=sum(r.build_time_s for r in spent), timing=timing)  # fmt: skip
     return tr, total, errors, rounds
 
 
