@@ -128,3 +128,20 @@ def test_track_cli_writes_the_report_and_plot(jump_plan):
     bad = subprocess.run([sys.executable, "-m", "pdircol.cli", "track", str(out), "--push", "x"],
                          capture_output=True, text=True)  # fmt: skip
     assert bad.returncode == 2 and "Traceback" not in bad.stderr and "--push" in bad.stderr
+
+
+def test_joint_pd_gains_are_capped_for_light_legs(hyq):
+    """The 1 kHz joint PD is explicit: its damping must stay below 2 M_ii / dt. HyQ keeps its gains; Solo12's light
+    legs (knee 0.0005 kg m^2) get gains scaled down to kd dt / M_ii = PD_DAMPING_CAP, kp in the same ratio."""
+    from pdircol.controller import PD_DAMPING_CAP, PD_RATE_HZ, Gains, joint_pd_gains
+    from pdircol.projected import mass_matrix
+    from pdircol.robot import load_robot
+
+    g = Gains()
+    kp, kd = joint_pd_gains(hyq, g)
+    assert np.all(kp == g.joint_kp) and np.all(kd == g.joint_kd)
+    solo = load_robot("solo12", ["FL_FOOT", "FR_FOOT", "HL_FOOT", "HR_FOOT"])
+    kp, kd = joint_pd_gains(solo, g)
+    m = np.diag(mass_matrix(solo, solo.q_stand))[6:]
+    assert np.all(kd / PD_RATE_HZ / m <= PD_DAMPING_CAP + 1e-12) and kd.min() < 1.0
+    np.testing.assert_allclose(kp / kd, g.joint_kp / g.joint_kd)

@@ -118,9 +118,12 @@ def test_browser_renders_and_slider_moves_robot(page, tmp_path):
         pytest.skip("no Chromium installed: apt-get install chromium")
     html, duration = page
     a = _screenshot(html, "?t=0", tmp_path, "t0")
-    mid = 0.5 * duration
-    b = _screenshot(html, f"?t={mid!r}", tmp_path, "tmid")
-    s = _screenshot(html, "?slider=0.5", tmp_path, "slider")
+    # the middle frame, at its own time: half the duration can fall half-way between two frames (odd frame
+    # count), where the rounding to a frame may go either way
+    n = _payload(html)[1]["n_frames"]
+    f = ((n - 1) // 2) / (n - 1)
+    b = _screenshot(html, f"?t={f * duration!r}", tmp_path, "tmid")
+    s = _screenshot(html, f"?slider={f!r}", tmp_path, "slider")
 
     # (1) t = 0 is not blank: shaded robot pixels and the red contact discs of the four stance feet
     assert a.std() > 0.05, "blank frame (is WebGL2 available? SwiftShader needs --enable-unsafe-swiftshader)"
@@ -135,6 +138,6 @@ def test_browser_renders_and_slider_moves_robot(page, tmp_path):
     diff = np.abs(a - b).max(axis=2)
     assert diff[region].mean() > 0.05 and (diff > 0.1).mean() > 0.005
 
-    # (3) the slider (its own input event) shows what ?t=duration/2 shows, and not t = 0
+    # (3) the slider (its own input event) shows what ?t= at the same time shows, and not t = 0
     assert np.abs(s - b).mean() < 2e-3, np.abs(s - b).mean()
     assert np.abs(s - a).max(axis=2)[region].mean() > 0.05

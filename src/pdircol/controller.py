@@ -43,6 +43,21 @@ class Gains:
     joint_kd: float = 6.0
 
 
+# The joint PD runs explicitly at PD_RATE_HZ: its damping is stable only while kd dt / M_ii < 2 for every joint's
+# inertia M_ii. HyQ's knees (0.026 kg m^2) have 0.23 at kd = 6; Solo12's (0.0005 kg m^2) would have 12 and chatter
+# (measured: the trot ends 11 cm off). Gains are capped per joint at kd dt / M_ii = PD_DAMPING_CAP, kp in the same
+# ratio, which leaves HyQ, ANYmal and A1 as they are and Go1 within 5 %.
+PD_DAMPING_CAP = 1.0
+
+
+def joint_pd_gains(robot: Robot, gains: Gains) -> tuple[np.ndarray, np.ndarray]:
+    """Per-joint ``(kp, kd)`` of the joint PD: ``gains.joint_kp/kd``, capped by :data:`PD_DAMPING_CAP`."""
+    M = mass_matrix(robot, robot.q_stand)
+    cap = PD_DAMPING_CAP * np.diag(M)[6:] * PD_RATE_HZ
+    scale = np.minimum(1.0, cap / gains.joint_kd)
+    return gains.joint_kp * scale, gains.joint_kd * scale
+
+
 class PlanReference:
     """The plan's dense samples (``trajectory.npz``), interpolated linearly in time; held after the end."""
 
@@ -94,6 +109,7 @@ class WholeBodyController:
         self.gains = gains or Gains()
         self.feedback = feedback
         self.S = selection_matrix(robot)
+        self.joint_kp, self.joint_kd = joint_pd_gains(robot, self.gains)
 
     def xi(self, q, v, q_ref, v_ref) -> np.ndarray:
         """Whole-body feedback acceleration ``xi_fb = Kd de + Kp e`` in Pinocchio's velocity space."""
@@ -123,11 +139,5 @@ class WholeBodyController:
 
     def joint_pd(self, t: float, q, v, ref=None) -> np.ndarray:
         """The 1 kHz joint position controller toward the planned joints."""
-        g = self.gains
         q_ref, v_ref, _, _ = self.ref.at(t) if ref is None else ref
-        return g.joint_kp * (q_ref[7:] - q[7:]) + g.joint_kd * (v_ref[6:] - v[6:])
-
-    def __call__(self, t: float, q, v) -> np.ndarray:
-        """Total torque at ``t`` (both loops evaluated now; the simulator runs them at their own rates)."""
-        u, phi = self.high_rate(t, q, v)
-        return u + phi + self.joint_pd(t, q, v)
+        return self.joint_kp * (q_ref[7:] - q[7:]) + self.joint_kd * (v_ref[6:] - v[6:])

@@ -74,10 +74,6 @@ class SimModel:
     root_qpos_adr: int = 0
     root_dof_adr: int = 0
 
-    def data(self) -> mujoco.MjData:
-        """A fresh ``MjData`` for this model."""
-        return mujoco.MjData(self.model)
-
     # state conversion ----------------------------------------------------------------------------------
     def to_mujoco(self, q, v) -> tuple[np.ndarray, np.ndarray]:
         """Pinocchio ``(q, v)`` -> MuJoCo ``(qpos, qvel)``."""
