@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from pdircol.accuracy import Tolerance, quadrature_errors, rollout_errors
-from pdircol.plan import plan
+from pdircol.planner import plan
 from pdircol.task import load_task
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pdircol.plan import build
+from pdircol.planner import build
 from pdircol.solver import _Problem
 from pdircol.task import load_task
 

@@ -23,10 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
-from pdircol.plan import plan
+from pdircol.planner import plan
 from pdircol.simulation import TrackOptions
 from pdircol.task import load_task
-from pdircol.track import track
+from pdircol.tracking import track
 
 ROOT = Path(__file__).resolve().parents[1]
 TRACK_ERROR_LIMIT_M = 0.05  # acceptance: final base error in MuJoCo

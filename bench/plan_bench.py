@@ -13,7 +13,7 @@ import platform
 import time
 from pathlib import Path
 
-from pdircol.plan import plan
+from pdircol.planner import plan
 from pdircol.task import load_task
 
 ROOT = Path(__file__).resolve().parents[1]

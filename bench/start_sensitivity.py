@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pdircol.plan import build, solve_accurately, solver_options
+from pdircol.planner import build, solve_accurately, solver_options
 from pdircol.task import load_task
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.fixture(scope="session")
 def jump_plan(tmp_path_factory):
     """The shipped forward jump, solved once per test session: ``(PlanResult, output directory)``."""
-    from pdircol.plan import plan
+    from pdircol.planner import plan
     from pdircol.task import load_task
 
     out = tmp_path_factory.mktemp("jump")

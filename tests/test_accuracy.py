@@ -13,7 +13,7 @@ import pytest
 from pdircol import projected
 from pdircol.accuracy import Tolerance, quadrature_errors, rollout_errors
 from pdircol.coordinates import base_rates, from_pinocchio, to_pinocchio
-from pdircol.plan import plan
+from pdircol.planner import plan
 from pdircol.task import load_task
 
 ROOT = Path(__file__).resolve().parents[1]

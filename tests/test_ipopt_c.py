@@ -106,7 +106,7 @@ def test_callback_exception_propagates(where):
 
 def test_trot_first_iterations_match_cyipopt(monkeypatch):
     """Same library, same algorithm: 5 iterations through either binding give the same numbers."""
-    from pdircol.plan import build, solver_options
+    from pdircol.planner import build, solver_options
     from pdircol.solver import solve
     from pdircol.task import load_task
 

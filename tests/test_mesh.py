@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from pdircol.mesh import MAX_PIECES, Mesh, pieces, refine
-from pdircol.plan import build
+from pdircol.planner import build
 from pdircol.task import load_task
 from pdircol.trajectory import hermite
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pdircol.plan import plan
+from pdircol.planner import plan
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -89,7 +89,7 @@ def test_goal_equilibrium_ends_without_acceleration(jump, tmp_path):
 
 def test_warm_start_from_own_solution_is_fast(jump, tmp_path):
     res, out = jump
-    again = plan(res.task, out=tmp_path, warm=str(out / "trajectory.npz"), progress=False)
+    again = plan(res.task, out=tmp_path, warm_start=str(out / "trajectory.npz"), progress=False)
     assert again.solve.converged
     assert again.solve.iterations <= max(10, res.solve.iterations // 2)
 

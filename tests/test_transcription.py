@@ -4,7 +4,7 @@ import dataclasses
 
 import numpy as np
 
-from pdircol.plan import build
+from pdircol.planner import build
 from pdircol.solver import _Problem
 from pdircol.task import parse_task
 

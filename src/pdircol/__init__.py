@@ -1,3 +1,44 @@
-"""pdircol: hybrid direct collocation in the constraint-consistent subspace for legged robots."""
+"""pdircol: hybrid direct collocation in the constraint-consistent subspace for legged robots.
+
+The public API::
+
+    import pdircol
+
+    task = pdircol.load_task("tasks/jump_forward.toml")     # or pdircol.parse_task({...}) from a dictionary
+    plan = pdircol.plan(task)                              # solve and refine until accurate -> pdircol.Plan
+    plan.ok, plan.status, plan.trajectory.q                # arrays in memory (Pinocchio conventions)
+    pdircol.verify(plan)                                   # the physical checks and the rollout errors again
+    pdircol.track(plan, mass_scale=1.1)                    # MuJoCo under the whole-body controller
+    plan.save("runs/jump")                                 # report.json, trajectory.npz, trajectory.csv
+    pdircol.plan(task, warm_start=plan)                    # re-solve from a previous plan
+"""
+
+from __future__ import annotations
 
 __version__ = "0.1.0"
+
+__all__ = ["Plan", "Task", "Tolerance", "TrackOptions", "load_task", "parse_task", "plan", "track", "verify"]
+
+
+def __getattr__(name):  # lazy: importing pdircol does not load Pinocchio, IPOPT or MuJoCo
+    if name in ("Plan", "plan", "verify"):
+        from . import planner
+
+        return getattr(planner, name)
+    if name in ("Task", "load_task", "parse_task"):
+        from . import task
+
+        return getattr(task, name)
+    if name == "Tolerance":
+        from .accuracy import Tolerance
+
+        return Tolerance
+    if name == "TrackOptions":
+        from .simulation import TrackOptions
+
+        return TrackOptions
+    if name == "track":
+        from .tracking import track
+
+        return track
+    raise AttributeError(f"module 'pdircol' has no attribute {name!r}")

@@ -120,7 +120,7 @@ def _ipopt_value(text: str):
 
 
 def _cmd_plan(args) -> int:
-    from .plan import plan
+    from .planner import plan
     from .task import load_task
 
     task = load_task(args.task)
@@ -140,7 +140,7 @@ def _cmd_plan(args) -> int:
     if not args.quiet:
         nodes = f"{task.n_nodes} nodes" if task.n_nodes else "default nodes"
         print(f"pdircol: planning '{task.name}' ({task.n_phases} phases, {nodes}) -> {out}", file=sys.stderr)
-    result = plan(task, out=out, warm=args.warm_start, options=opts, progress=not args.quiet)
+    result = plan(task, out=out, warm_start=args.warm_start, options=opts, progress=not args.quiet)
     rep = result.report
     if args.plots:
         _write_plots(out)
@@ -192,7 +192,7 @@ def _cmd_render(args) -> int:
 
 def _cmd_track(args) -> int:
     from .simulation import Push, TrackOptions
-    from .track import track
+    from .tracking import track
 
     for name in ("mass_scale", "friction"):
         if getattr(args, name) <= 0:

@@ -111,7 +111,7 @@ def limits_used(task: Task, robot: Robot) -> dict:
         "stance_drift": task.stance_drift,
         "stance_speed": task.stance_speed,
         "base_velocity": task.base_velocity,
-        "knots_per_phase": list(task.knots),
+        "knots": list(task.knots),  # the first mesh; report.json "knots_per_phase" has the final one
         "accuracy": task.accuracy.as_dict(),
         "derived": list(task.derived),
     }

@@ -13,7 +13,7 @@ step ``dt`` (eq. 3). Each phase owns its knots; a phase switch is a *boundary*: 
 * friction cone (eq. 25) at every knot and interval midpoint for the stance feet; no ground penetration
   (eq. 26) for every foot; stance feet within ``stance_drift`` of their touchdown point and slower than
   ``stance_speed`` (bounds on the collocation drift, inactive when it is small);
-* time step bounds per interval (:class:`~pdircol.mesh.Mesh`, refined by :mod:`pdircol.plan` until accurate),
+* time step bounds per interval (:class:`~pdircol.mesh.Mesh`, refined by :mod:`pdircol.planner` until accurate),
   total time (eq. 23), phase-duration bounds; start at rest standing; final-phase goal
   (section IV.D.5): base pose from the task, joints at the standing configuration, at rest (joint velocities 0;
   with three or more stance feet the base velocity then follows from the stance constraints); optionally

@@ -43,23 +43,52 @@ INACCURATE = "inaccurate"
 
 
 @dataclass
-class PlanResult:
-    task: Task  # with the derived defaults filled in
+class Plan:
+    """A solved task: the effective task (defaults filled in), the robot, the NLP of the final mesh, the solver's
+    result (iterations and times are totals over all refinement rounds), the trajectory, the per-interval errors
+    and the report (what ``report.json`` holds)."""
+
+    task: Task
     robot: Robot
     transcription: Transcription  # of the final mesh
-    solve: SolveResult  # of the final round; iterations and times are totals over all rounds
+    solve: SolveResult
     trajectory: Trajectory
     report: dict
     errors: IntervalErrors | None = None  # local error of every interval of the final plan
     rounds: list | None = None  # report.json "refinement"
 
     @property
+    def status(self) -> str:
+        """IPOPT's status (``Solve_Succeeded``, ...), or ``inaccurate`` when converged but over the tolerance."""
+        return self.report["status"]
+
+    @property
+    def converged(self) -> bool:
+        return bool(self.report["converged"])
+
+    @property
     def accurate(self) -> bool:
         return bool(self.report.get("accurate"))
 
     @property
-    def status(self) -> str:
-        return self.report["status"]
+    def ok(self) -> bool:
+        """Converged and accurate: what ``pdircol plan`` exits 0 for."""
+        return self.converged and self.accurate
+
+    @property
+    def mesh(self) -> Mesh:
+        return self.transcription.mesh
+
+    def save(self, out) -> Path:
+        """Write ``report.json``, ``trajectory.npz`` and ``trajectory.csv`` into the directory ``out``."""
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        self.trajectory.save(out, self.__dict__.get("_dense"), robot_spec=self.task.robot, mesh=self.mesh)
+        write_json(out / "report.json", self.report)
+        return out
+
+
+PlanResult = Plan  # the name of earlier releases
 
 
 def build(task: Task, mesh: Mesh | None = None) -> tuple[Robot, Transcription]:
@@ -83,24 +112,35 @@ def solver_options(task: Task, overrides: dict | None = None) -> dict:
     return opts
 
 
-def warm_start(task: Task, robot: Robot, path) -> tuple[Mesh | None, np.ndarray]:
-    """Initial guess from a previous ``trajectory.npz`` of the same robot.
+def start_from(task: Task, robot: Robot, start) -> tuple[Mesh | None, np.ndarray]:
+    """Initial guess from a previous plan of the same robot: a :class:`Plan` (in memory) or its ``trajectory.npz``.
+
+    A :class:`Plan` of the same contact sequence gives its own mesh and solution vector exactly.
 
     With the same phases, the plan's own mesh (knots per phase, and the step bounds if the file has them) and its
     knots exactly, so a re-solve of the same task starts at its solution. Otherwise the old knots are resampled in
     time onto the task's first mesh (per phase, so switching knots stay switching knots).
     """
-    z = np.load(path)
-    t_old, q_old, v_old, tau_old, ph_old = z["t"], z["q"], z["v"], z["tau"], z["phase"].astype(int)
+    task = resolve(task, robot)
+    if isinstance(start, Plan):
+        if start.robot.nq == robot.nq and list(start.task.contacts) == list(task.contacts):
+            return start.mesh, start.solve.y.copy()
+        z = {"t": start.trajectory.t, "q": start.trajectory.q, "v": start.trajectory.v, "tau": start.trajectory.tau,
+             "phase": start.trajectory.phase}  # fmt: skip
+        path, files = "the given plan", ()
+    else:
+        path = start
+        z = np.load(path)
+        files = z.files
+    t_old, q_old, v_old, tau_old, ph_old = z["t"], z["q"], z["v"], z["tau"], np.asarray(z["phase"]).astype(int)
     if q_old.shape[1] != robot.nq:
-        raise ValueError(f"warm start '{path}' is for a robot with nq={q_old.shape[1]}, not {robot.nq}")
+        raise ValueError(f"warm start {path} is for a robot with nq={q_old.shape[1]}, not {robot.nq}")
     s_old = np.array([from_pinocchio(q) for q in q_old])
     n_old = int(ph_old.max()) + 1
-    task = resolve(task, robot)
     if n_old == task.n_phases:
         knots = tuple(int(np.sum(ph_old == p)) for p in range(n_old))
         dt = np.concatenate([np.diff(t_old[ph_old == p]) for p in range(n_old)])
-        if "mesh_dt_lo" in z.files and len(z["mesh_dt_lo"]) == len(dt):
+        if "mesh_dt_lo" in files and len(z["mesh_dt_lo"]) == len(dt):
             lo, hi = np.array(z["mesh_dt_lo"], dtype=float), np.array(z["mesh_dt_hi"], dtype=float)
         else:
             first = Mesh.from_task(dataclasses.replace(task, knots=list(knots)))
@@ -226,39 +266,61 @@ def make_report(task: Task, res: SolveResult, traj: Trajectory, checks: dict, ex
     return report
 
 
-def plan(task: Task, out: str | Path | None = None, warm: str | None = None, options: dict | None = None,
-         progress: bool = True) -> PlanResult:  # fmt: skip
-    """Solve ``task`` to its accuracy tolerance and, with ``out``, write ``report.json``, ``trajectory.npz`` and
-    ``trajectory.csv``. ``progress``: IPOPT's iterations and one line per refinement round on stderr."""
+def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Path | None = None,
+         options: dict | None = None, progress: bool = True) -> Plan:  # fmt: skip
+    """Solve ``task`` to its accuracy tolerance (refining the mesh as needed) and return the :class:`Plan`; with
+    ``out`` also write ``report.json``, ``trajectory.npz`` and ``trajectory.csv`` there.
+
+    ``warm_start``: a previous :class:`Plan` or the path of its ``trajectory.npz``.
+    ``options``: IPOPT options over the task's ``[solver]``. ``progress``: IPOPT's iterations and one line per
+    refinement round on stderr.
+    """
+    start = warm_start
     t0 = time.perf_counter()
     robot = load_robot(task.robot, task.feet, standing=task.standing, torque_limit=task.torque)
     if progress:
         for line in robot.assumptions:
             print(f"pdircol: note: {line}", file=sys.stderr)
     task = resolve(task, robot)
-    mesh, y0 = warm_start(task, robot, warm) if warm else (None, None)
+    mesh, y0 = start_from(task, robot, start) if start is not None else (None, None)
     tr = Transcription(task, robot, mesh)
     opts = solver_options(task, options)
-    first = WARM_START_OPTIONS | opts if warm else opts
+    first = WARM_START_OPTIONS | opts if start is not None else opts
     tr, res, errors, rounds = solve_accurately(task, robot, tr, y0, opts, first, progress, build_start=t0)
     traj = Trajectory.from_solution(tr, res.y)
     dense = traj.sample()
-    checks = traj.checks(task.friction, dense)
-    worst = errors.worst()
-    checks["rollout_position_error_max_m"] = worst["position_m"]
-    checks["rollout_velocity_error_max_m_s"] = worst["linear_velocity_m_s"]
-    checks["rollout_joint_velocity_error_max_rad_s"] = worst["joint_velocity_rad_s"]
+    checks = verify_trajectory(traj, task.friction, dense, errors)
     accurate = bool(errors.ratio(task.accuracy).max(initial=0.0) <= 1.0)
-    extra = {"robot": task.robot, "warm_start": warm, "friction": task.friction, "refinement": rounds,
-             "accuracy": task.accuracy.as_dict(), "limits_used": limits_used(task, robot),
-             "assumptions": list(robot.assumptions)}  # fmt: skip
+    extra = {"robot": task.robot, "warm_start": None if isinstance(start, Plan) or start is None else str(start),
+             "friction": task.friction, "refinement": rounds, "accuracy": task.accuracy.as_dict(),
+             "limits_used": limits_used(task, robot), "assumptions": list(robot.assumptions)}  # fmt: skip
     report = make_report(task, res, traj, checks, extra)
     report["accurate"] = accurate if res.converged else False
     if res.converged and not accurate:
         report["status"] = INACCURATE
+    result = Plan(task, robot, tr, res, traj, report, errors, rounds)
+    result._dense = dense
     if out is not None:
-        out = Path(out)
-        out.mkdir(parents=True, exist_ok=True)
-        traj.save(out, dense, robot_spec=task.robot, mesh=tr.mesh)
-        write_json(out / "report.json", report)
-    return PlanResult(task, robot, tr, res, traj, report, errors, rounds)
+        result.save(out)
+    return result
+
+
+def verify_trajectory(traj: Trajectory, mu: float, dense: dict | None = None,
+                      errors: IntervalErrors | None = None) -> dict:  # fmt: skip
+    """The physical checks of a trajectory (report.json ``checks``): eta, stance drift and speed, friction-cone
+    margin, penetration, torques, and the worst interval's rollout error."""
+    checks = traj.checks(mu, dense)
+    worst = (rollout_errors(traj) if errors is None else errors).worst()
+    checks["rollout_position_error_max_m"] = worst["position_m"]
+    checks["rollout_velocity_error_max_m_s"] = worst["linear_velocity_m_s"]
+    checks["rollout_joint_velocity_error_max_rad_s"] = worst["joint_velocity_rad_s"]
+    return checks
+
+
+def verify(plan: Plan) -> dict:
+    """Check a plan again, from its trajectory alone: :func:`verify_trajectory` with the task's friction, plus
+    ``accurate`` (every interval's rollout error within the task's tolerance)."""
+    errors = rollout_errors(plan.trajectory)
+    checks = verify_trajectory(plan.trajectory, plan.task.friction, errors=errors)
+    checks["accurate"] = bool(errors.ratio(plan.task.accuracy).max(initial=0.0) <= 1.0)
+    return checks

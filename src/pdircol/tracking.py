@@ -1,0 +1,45 @@
+"""Execute a plan in MuJoCo under the whole-body controller: ``pdircol track DIR`` (writes ``track.json``,
+``track.npz``, ``track.png``) and, from Python, :func:`track` on a :class:`~pdircol.planner.Plan` in memory."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .controller import PlanReference
+from .simulation import TrackOptions, save_log, simulate
+from .trajectory import plan_file, robot_of_plan, write_json
+
+
+def track(source, opts: TrackOptions | None = None, progress: bool = True, plot: bool = True, **options) -> dict:
+    """Simulate a plan under the controller and return the metrics (``track.json``'s dictionary).
+
+    ``source``: a :class:`~pdircol.planner.Plan` (simulated from memory, nothing written) or a run directory with
+    ``trajectory.npz`` (``track.json``, ``track.npz`` and, with ``plot``, ``track.png`` are written there).
+    ``opts`` or keyword arguments: :class:`~pdircol.simulation.TrackOptions` (``mass_scale``, ``friction``,
+    ``push``, ``noise``, ``feedback``, ``seed``, ``hold``, ``gains``).
+    """
+    opts = opts or TrackOptions(**options)
+    if not isinstance(source, str | Path):
+        dense = source.__dict__.get("_dense") or source.trajectory.sample()
+        ref = PlanReference(dense["t"], dense["q"], dense["v"], dense["tau"], dense["contact"])
+        _, metrics = simulate(source.robot, ref, opts, tau_limit=source.robot.tau_limit, progress=progress)
+        metrics["plan_duration_s"] = ref.duration
+        return metrics
+    npz = plan_file(source)
+    d = npz.parent
+    robot, tau_limit = robot_of_plan(npz)
+    ref = PlanReference.from_npz(npz)
+    log, metrics = simulate(robot, ref, opts, tau_limit=tau_limit, progress=progress)
+    metrics["plan"] = str(npz)
+    metrics["plan_duration_s"] = ref.duration
+    write_json(d / "track.json", metrics)
+    save_log(d / "track.npz", log)
+    if plot:
+        from .plots import plot_tracking
+
+        fb = "feedback linearization + joint PD" if opts.feedback else "feed-forward + joint PD (no feedback)"
+        title = f"{d.name}: {fb}; mass x{opts.mass_scale:g}, friction {opts.friction:g}"
+        if opts.push:
+            title += f", push {opts.push.force:g} N {opts.push.axis} {opts.push.duration_ms:g} ms"
+        plot_tracking(log, robot, d / "track.png", title=title)
+    return metrics
