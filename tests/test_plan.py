@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pdircol.planner import plan
+from pdircol.planner import plan, verify
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -102,3 +102,23 @@ def test_cli_plan_prints_progress(tmp_path):
     )  # fmt: skip
     assert "inf_pr" in proc.stderr and proc.stderr.count("\n") > 5
     assert proc.returncode == 1 and (tmp_path / "report.json").is_file()
+
+
+def test_checks_report_plans_that_break_them(jump):
+    """Negative controls: each check flags a plan changed to break it, and the rollout sees wrong torques."""
+    res, _ = jump
+    traj = res.trajectory
+    ok = traj.checks(0.4)
+    assert ok["friction_cone_margin_min"] >= 0 and ok["penetration_max"] < 1e-4 and ok["torque_limit_ratio_max"] <= 1
+    assert traj.checks(0.01)["friction_cone_margin_min"] < -1.0  # the same forces in a narrower cone
+    low = dataclasses.replace(traj, q=traj.q.copy())
+    low.q[:, 2] -= 0.01  # the whole motion 1 cm lower: the feet go 1 cm into the ground
+    assert low.checks(0.4)["penetration_max"] == pytest.approx(0.01, abs=1e-4)
+    slid = dataclasses.replace(traj, q=traj.q.copy())
+    slid.q[3, 0] += 0.005  # a stance knot's base 5 mm ahead: its stance feet leave their touchdown points
+    assert slid.checks(0.4)["stance_foot_drift_max"] > 4e-3
+    strong = dataclasses.replace(traj, tau=2.0 * traj.tau)
+    assert strong.checks(0.4)["torque_limit_ratio_max"] > 1.0
+    plan = dataclasses.replace(res, trajectory=dataclasses.replace(traj, tau=1.05 * traj.tau))
+    v = verify(plan)  # 5 % more torque than planned: the robot no longer reaches the next knots
+    assert not v["accurate"] and v["rollout_position_error_max_m"] > res.task.accuracy.position

@@ -23,8 +23,9 @@ def small_task(**limits):
     return parse_task(doc)
 
 
-def test_jacobian_and_gradient_match_finite_differences():
-    _, tr = build(dataclasses.replace(small_task(), equilibrium=True))
+def _fd_check(task, required):
+    """Every constraint group's Jacobian and the objective's gradient against central finite differences."""
+    _, tr = build(task)
     rng = np.random.default_rng(0)
     free = tr.lb < tr.ub
     y = tr.initial_guess() + 0.01 * rng.standard_normal(tr.n) * free
@@ -41,8 +42,7 @@ def test_jacobian_and_gradient_match_finite_differences():
         zm[i] -= eps
         fd[:, i] = (cb.constraints(zp) - cb.constraints(zm)) / (2 * eps)
     names = np.array(cb.names)
-    assert {"defect", "impact", "guard", "friction_knot", "friction_mid", "liftoff_force", "stance_speed",
-            "final_equilibrium"} <= set(cb.names)  # fmt: skip
+    assert required <= set(cb.names), required - set(cb.names)
     for name in set(cb.names):
         rows = names == name
         scale = max(1.0, np.abs(fd[rows][:, free]).max())
@@ -58,6 +58,18 @@ def test_jacobian_and_gradient_match_finite_differences():
     gfd = np.array([(tr.objective(y + eps * e, False) - tr.objective(y - eps * e, False)) / (2 * eps)
                     for e in np.eye(tr.n)[free]])  # fmt: skip
     np.testing.assert_allclose(g[free], gfd, atol=1e-7)
+
+
+def test_jacobian_and_gradient_match_finite_differences():
+    _fd_check(dataclasses.replace(small_task(), equilibrium=True),
+              {"defect", "impact", "guard", "friction_knot", "friction_mid", "liftoff_force", "stance_speed",
+               "stance_drift", "penetration", "touchdown_speed", "phase_duration", "swing_height", "impulse_bound",
+               "q_continuity", "v_continuity", "total_time", "final_equilibrium"})  # fmt: skip
+
+
+def test_uniform_steps_and_torque_rate_match_finite_differences():
+    task = dataclasses.replace(small_task(), uniform_dt=True, cost={"torque_rate": 1e-2, "torque": 1e-5})
+    _fd_check(task, {"uniform_dt", "defect", "phase_duration"})
 
 
 def test_layout_boundaries_and_bounds():
