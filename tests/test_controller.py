@@ -71,7 +71,7 @@ def test_base_error_velocity_is_the_derivative_of_the_error(hyq):
 
 def test_standing_plan_keeps_the_robot_still(hyq):
     ref = _standing_reference(hyq, 1.0)
-    log, m = simulate(hyq, ref, TrackOptions(hold=0.5), tau_limit=120.0, progress=False)
+    log, m = simulate(hyq, ref, TrackOptions(hold=0.5), progress=False)
     assert not m["fell"]
     assert m["base_pos_err_max_m"] < 2e-3
     assert m["base_rot_err_max_deg"] < 0.2
@@ -85,7 +85,7 @@ def test_push_is_rejected_better_with_feedback(hyq):
     push = Push(300.0, "y", 100.0, start=0.2)
     runs = {}
     for fb in (True, False):
-        _, m = simulate(hyq, ref, TrackOptions(hold=0.5, push=push, feedback=fb), tau_limit=120.0, progress=False)
+        _, m = simulate(hyq, ref, TrackOptions(hold=0.5, push=push, feedback=fb), progress=False)
         assert not m["fell"]
         runs[fb] = m
     assert runs[True]["base_pos_err_max_m"] < 0.5 * runs[False]["base_pos_err_max_m"]
@@ -102,13 +102,13 @@ def test_shipped_jump_tracks_in_mujoco(jump_plan, hyq):
     a 10% heavier robot and less grip the feedback still beats the feed-forward + PD baseline."""
     _, out = jump_plan
     ref = PlanReference.from_npz(out / "trajectory.npz")
-    _, m = simulate(hyq, ref, TrackOptions(), tau_limit=120.0, progress=False)
+    _, m = simulate(hyq, ref, TrackOptions(), progress=False)
     assert not m["fell"]
     assert m["base_pos_err_final_m"] <= 0.03 and m["base_rot_err_final_deg"] <= 3.0
     assert m["foot_slip_max_m"] <= 0.01
     off = {}
     for fb in (True, False):
-        _, off[fb] = simulate(hyq, ref, TrackOptions(mass_scale=1.1, friction=0.7, feedback=fb), tau_limit=120.0,
+        _, off[fb] = simulate(hyq, ref, TrackOptions(mass_scale=1.1, friction=0.7, feedback=fb),
                               progress=False)  # fmt: skip
     assert not off[True]["fell"]
     assert off[True]["base_pos_err_max_m"] < off[False]["base_pos_err_max_m"]
@@ -145,3 +145,20 @@ def test_joint_pd_gains_are_capped_for_light_legs(hyq):
     m = np.diag(mass_matrix(solo, solo.q_stand))[6:]
     assert np.all(kd / PD_RATE_HZ / m <= PD_DAMPING_CAP + 1e-12) and kd.min() < 1.0
     np.testing.assert_allclose(kp / kd, g.joint_kp / g.joint_kd)
+
+
+def test_saturated_fraction_counts_only_commands_beyond_the_limit():
+    """Negative torques within the limit are not saturation (track.json said 0.35 for a trot that never saturated)."""
+    from pdircol.simulation import TrackLog, track_metrics
+
+    n, nu = 4, 2
+    cmd = np.array([[-50.0, 30.0], [-119.0, 0.0], [-150.0, 10.0], [125.0, -20.0]])  # limit 120 Nm
+    z = np.zeros((n, nu))
+    q = np.tile(np.r_[0, 0, 0.5, 0, 0, 0, 1.0, 0, 0], (n, 1))
+    log = TrackLog(t=np.arange(n) * 0.004, q=q, v=np.zeros((n, 8)), q_ref=q, tau_ff=cmd, tau_fb=z, tau_pd=z,
+                   feet=np.zeros((n, 1, 3)), planned_contact=np.ones((n, 1), bool),
+                   sim_contact=np.ones((n, 1), bool), slide=np.zeros((n, 1, 2)),
+                   tau_applied=np.clip(cmd, -120.0, 120.0))  # fmt: skip
+    m = track_metrics(log, fell=False)
+    assert m["tau_saturated_fraction"] == pytest.approx(2 / 8)
+    assert m["tau_abs_max"] == 120.0 and m["tau_commanded_abs_max"] == 150.0

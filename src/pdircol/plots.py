@@ -239,7 +239,7 @@ def write_plots(run_dir) -> list:
 
     npz = plan_file(run_dir)
     d = npz.parent
-    robot, _ = robot_of_plan(npz)
+    robot = robot_of_plan(npz)
     mu = friction.DEFAULT_FRICTION  # for plans written before report.json recorded it
     if (d / "report.json").is_file():
         mu = json.loads((d / "report.json").read_text()).get("friction", mu)

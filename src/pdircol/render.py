@@ -70,7 +70,7 @@ def render_motion(run_dir, fps: int = 30, size: tuple[int, int] = (640, 480), sp
     if fps <= 0 or speed <= 0 or min(size) < 16:
         raise PdircolError("render: --fps and --speed must be > 0 and --size at least 16x16")
     z = np.load(npz)
-    robot, _ = robot_of_plan(npz)
+    robot = robot_of_plan(npz)
     sim = build_sim_model(robot)
     model = sim.model
     model.vis.global_.offwidth = max(model.vis.global_.offwidth, size[0])

@@ -71,6 +71,7 @@ class TrackLog:
     planned_contact: np.ndarray  # (T, nfeet)
     sim_contact: np.ndarray  # (T, nfeet) foot geom touching the floor
     slide: np.ndarray  # (T, nfeet, 2) sliding of the foot's material contact point since its stance began (m)
+    tau_applied: np.ndarray | None = None  # (T, nu) what the actuators apply: the sum, saturated at the limits
 
 
 def _tilt_deg(q) -> float:
@@ -84,12 +85,11 @@ def _rot_err_deg(q, q_ref) -> float:
     return float(np.degrees(np.linalg.norm(pin.log3(R_ref.T @ R))))
 
 
-def simulate(robot: Robot, ref: PlanReference, opts: TrackOptions, tau_limit=None, progress: bool = True):
-    """Run the plan in MuJoCo; returns ``(TrackLog, metrics dict)``."""
+def simulate(robot: Robot, ref: PlanReference, opts: TrackOptions, progress: bool = True):
+    """Run the plan in MuJoCo; returns ``(TrackLog, metrics dict)``. The actuators saturate at
+    ``robot.tau_limit`` (the simulator model's control range, :meth:`SimModel.saturate`)."""
     sim = build_sim_model(robot, friction=opts.friction, timestep=1.0 / PD_RATE_HZ, mass_scale=opts.mass_scale)
     model = sim.model
-    lim = np.broadcast_to(np.asarray(robot.tau_limit if tau_limit is None else tau_limit, dtype=float), (robot.nu,))
-    model.actuator_ctrlrange[sim.act_of_joint] = np.stack([-lim, lim], axis=1)
     data = mujoco.MjData(model)
     ctrl = WholeBodyController(robot, ref, opts.gains, feedback=opts.feedback)
     rng = np.random.default_rng(opts.seed)
@@ -103,7 +103,8 @@ def simulate(robot: Robot, ref: PlanReference, opts: TrackOptions, tau_limit=Non
     if push is not None:
         t_push = ref.duration / 2 if push.start is None else push.start
         push_window = (t_push, t_push + push.duration_ms / 1000.0)
-    rows = {k: [] for k in ("t", "q", "v", "q_ref", "tau_ff", "tau_fb", "tau_pd", "feet", "pc", "sc", "slide")}
+    rows = {k: [] for k in ("t", "q", "v", "q_ref", "tau_ff", "tau_fb", "tau_pd", "tau", "feet", "pc", "sc",
+                            "slide")}  # fmt: skip
     slide = np.zeros((robot.nfeet, 2))
     touching = np.zeros(robot.nfeet, dtype=bool)
     contact = ref.at(0.0)[3]
@@ -130,7 +131,7 @@ def simulate(robot: Robot, ref: PlanReference, opts: TrackOptions, tau_limit=Non
         if step % every == 0:
             u, phi = ctrl.high_rate(t, qm, vm, ref_t)
         pd = ctrl.joint_pd(t, qm, vm, ref_t)
-        tau = np.clip(u + phi + pd, -lim, lim)  # the actuators saturate at the torque limits
+        tau = sim.saturate(u + phi + pd)  # what the actuators apply
         sim.apply_torque(data, tau)
         data.xfrc_applied[:] = 0.0
         if push is not None and push_window[0] <= t < push_window[1]:
@@ -159,6 +160,7 @@ def simulate(robot: Robot, ref: PlanReference, opts: TrackOptions, tau_limit=Non
             rows["tau_ff"].append(u)
             rows["tau_fb"].append(phi)
             rows["tau_pd"].append(pd)
+            rows["tau"].append(tau)
             rows["feet"].append(robot.foot_positions(q))
             rows["pc"].append(contact)
             rows["sc"].append(touching.copy())
@@ -179,10 +181,10 @@ def simulate(robot: Robot, ref: PlanReference, opts: TrackOptions, tau_limit=Non
         t=np.array(rows["t"]), q=np.array(rows["q"]), v=np.array(rows["v"]), q_ref=np.array(rows["q_ref"]),
         tau_ff=np.array(rows["tau_ff"]), tau_fb=np.array(rows["tau_fb"]), tau_pd=np.array(rows["tau_pd"]),
         feet=np.array(rows["feet"]), planned_contact=np.array(rows["pc"]), sim_contact=np.array(rows["sc"]),
-        slide=np.array(rows["slide"]),
+        slide=np.array(rows["slide"]), tau_applied=np.array(rows["tau"]),
     )  # fmt: skip
     sim_time = log.t[-1] + 1.0 / CONTROL_RATE_HZ if len(log.t) else 0.0
-    metrics = track_metrics(log, fell, lim)
+    metrics = track_metrics(log, fell)
     metrics["realtime_factor"] = float(sim_time / max(wall, 1e-9))
     metrics["wall_time_s"] = wall
     metrics["simulated_time_s"] = float(sim_time)
@@ -213,12 +215,13 @@ def foot_roll(log: TrackLog) -> float:
     return worst
 
 
-def track_metrics(log: TrackLog, fell: bool, tau_limit=None) -> dict:
-    """The numbers of ``track.json`` (``tau_abs_max``: applied, i.e. after saturation at ``tau_limit``)."""
+def track_metrics(log: TrackLog, fell: bool) -> dict:
+    """The numbers of ``track.json`` (``tau_abs_max``: applied, i.e. after saturation at the limits;
+    ``tau_saturated_fraction``: the share of (sample, joint) pairs where the command exceeded the limit)."""
     pos_err = np.linalg.norm(log.q[:, :3] - log.q_ref[:, :3], axis=1)
     rot_err = np.array([_rot_err_deg(q, qr) for q, qr in zip(log.q, log.q_ref, strict=True)])
     commanded = log.tau_ff + log.tau_fb + log.tau_pd
-    tau = commanded if tau_limit is None else np.clip(commanded, -tau_limit, tau_limit)
+    tau = commanded if log.tau_applied is None else log.tau_applied
     return {
         "fell": bool(fell),
         "base_pos_err_final_m": float(pos_err[-1]),
@@ -229,7 +232,7 @@ def track_metrics(log: TrackLog, fell: bool, tau_limit=None) -> dict:
         "foot_frame_motion_max_m": foot_roll(log),
         "tau_abs_max": float(np.abs(tau).max()),
         "tau_commanded_abs_max": float(np.abs(commanded).max()),
-        "tau_saturated_fraction": float(np.mean(np.abs(commanded) > tau + 1e-9)),
+        "tau_saturated_fraction": float(np.mean(np.abs(commanded) > np.abs(tau) + 1e-9)),
         "tau_feedback_abs_max": float(np.abs(log.tau_fb).max()),
         "tau_pd_abs_max": float(np.abs(log.tau_pd).max()),
     }

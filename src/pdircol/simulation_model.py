@@ -133,6 +133,12 @@ class SimModel:
         """The Pinocchio state ``(q, v)`` of ``data``."""
         return self.from_mujoco(data.qpos, data.qvel)
 
+    def saturate(self, tau) -> np.ndarray:
+        """Joint torques (Pinocchio order) as the actuators apply them: clipped to their control range, which
+        :func:`build_sim_model` sets from ``robot.tau_limit``."""
+        lo, hi = self.model.actuator_ctrlrange[self.act_of_joint].T
+        return np.clip(np.asarray(tau, dtype=float), lo, hi)
+
     def apply_torque(self, data: mujoco.MjData, tau) -> None:
         """Joint torques in Pinocchio's joint order -> ``data.ctrl`` (clamped by MuJoCo to ``±tau_limit``)."""
         data.ctrl[self.act_of_joint] = np.asarray(tau, dtype=float)

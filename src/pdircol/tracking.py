@@ -22,14 +22,14 @@ def track(source, opts: TrackOptions | None = None, progress: bool = True, plot:
     if not isinstance(source, str | Path):
         dense = source.__dict__.get("_dense") or source.trajectory.sample()
         ref = PlanReference(dense["t"], dense["q"], dense["v"], dense["tau"], dense["contact"])
-        _, metrics = simulate(source.robot, ref, opts, tau_limit=source.robot.tau_limit, progress=progress)
+        _, metrics = simulate(source.robot, ref, opts, progress=progress)
         metrics["plan_duration_s"] = ref.duration
         return metrics
     npz = plan_file(source)
     d = npz.parent
-    robot, tau_limit = robot_of_plan(npz)
+    robot = robot_of_plan(npz)  # with the torque limits the plan was made for
     ref = PlanReference.from_npz(npz)
-    log, metrics = simulate(robot, ref, opts, tau_limit=tau_limit, progress=progress)
+    log, metrics = simulate(robot, ref, opts, progress=progress)
     metrics["plan"] = str(npz)
     metrics["plan_duration_s"] = ref.duration
     write_json(d / "track.json", metrics)

@@ -265,8 +265,8 @@ def plan_file(run_dir) -> Path:
 
 
 def robot_of_plan(npz_path):
-    """The robot a ``trajectory.npz`` was planned for (name/URDF, feet, torque limits as planned), and those
-    limits (``None`` for files written before they were stored)."""
+    """The robot a ``trajectory.npz`` was planned for: name/URDF, feet and the torque limits the plan was made
+    with (the model's own for files written before they were stored)."""
     z = np.load(npz_path)
     tau_limit = z["tau_limit"] if "tau_limit" in z.files else None
-    return load_robot(str(z["robot"]), [str(f) for f in z["feet"]], torque_limit=tau_limit), tau_limit
+    return load_robot(str(z["robot"]), [str(f) for f in z["feet"]], torque_limit=tau_limit)

@@ -175,7 +175,7 @@ def write_viewer(run_dir, fps: float = 50, max_triangles: int = 60000) -> Path:
         raise PdircolError(f"--fps: must be > 0, got {fps}")
     d = npz.parent
     plan = np.load(npz)
-    robot, _ = robot_of_plan(npz)
+    robot = robot_of_plan(npz)
     model = robot.model
     t_plan = np.asarray(plan["t_dense"], dtype=float)
     q_plan = np.asarray(plan["q_dense"], dtype=float)
