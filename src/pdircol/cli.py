@@ -92,7 +92,7 @@ def _parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     tr.add_argument("--mass-scale", type=float, default=1.0, help="scale every mass and inertia in the simulator")
-    tr.add_argument("--friction", type=float, default=1.0, help="simulator friction coefficient (default 1.0)")
+    tr.add_argument("--friction", type=float, default=None, help="simulator friction coefficient (default 1.0)")
     tr.add_argument("--push", metavar="F:AXIS:MS", help="push the base with F newtons along x|y|z for MS ms, "
                     "starting at the middle of the motion, e.g. 60:x:40")  # fmt: skip
     tr.add_argument("--noise", type=float, default=0.0, metavar="SIGMA",
@@ -192,8 +192,11 @@ def _cmd_render(args) -> int:
 
 def _cmd_track(args) -> int:
     from .simulation import Push, TrackOptions
+    from .simulation_model import SIM_FRICTION
     from .tracking import track
 
+    if args.friction is None:
+        args.friction = SIM_FRICTION
     for name in ("mass_scale", "friction"):
         if getattr(args, name) <= 0:
             raise PdircolError(f"--{name.replace('_', '-')}: must be > 0")

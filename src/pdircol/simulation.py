@@ -19,7 +19,7 @@ import pinocchio as pin
 from .controller import CONTROL_RATE_HZ, PD_RATE_HZ, Gains, PlanReference, WholeBodyController
 from .errors import PdircolError
 from .robot import Robot
-from .simulation_model import build_sim_model
+from .simulation_model import SIM_FRICTION, build_sim_model
 
 AXES = {"x": 0, "y": 1, "z": 2}
 
@@ -49,7 +49,7 @@ class Push:
 @dataclass
 class TrackOptions:
     mass_scale: float = 1.0  # every body's mass and inertia in the simulator (the controller keeps nominal)
-    friction: float = 1.0  # simulator friction coefficient (the plan's cones use the task's, 0.4 for HyQ)
+    friction: float = SIM_FRICTION  # simulator friction coefficient (the plan's cones use the task's mu)
     push: Push | None = None
     noise: float = 0.0  # std of the base-pose estimate (m, rad); base-velocity estimate gets 10x (m/s, rad/s)
     feedback: bool = True  # False: feed-forward + joint PD only (the baseline)

@@ -56,6 +56,9 @@ _FLOOR_MARGIN = 1e-6
 _MAX_STL_FACES = 200_000
 # Fallback foot sphere (a robot whose collision model has no sphere at a foot frame).
 _DEFAULT_FOOT_RADIUS = 0.02
+# The simulated feet/floor friction coefficient (a property of the simulated world, not the planner's cone mu): a
+# rubber foot on a floor. `pdircol track --friction` changes it.
+SIM_FRICTION = 1.0
 
 
 @dataclass
@@ -456,7 +459,7 @@ def _build_spec(robot, friction, timestep, mass_scale, solref, directory, visual
 
 def build_sim_model(
     robot: Robot,
-    friction: float = 0.4,
+    friction: float = SIM_FRICTION,
     timestep: float = 0.001,
     mass_scale: float = 1.0,
     solref=(0.005, 1.0),
