@@ -5,7 +5,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from pdircol.simulation_model import build_sim_model
+from pdircol.simulation_model import SIM_FRICTION, build_sim_model
 
 NSTATES = 5
 
