@@ -175,7 +175,7 @@ def test_only_feet_collide(sim):
     assert colliding == set(sim.foot_geoms) | {sim.floor_geom}
     for g in sim.foot_geoms:
         assert m.geom_condim[g] == 3
-        np.testing.assert_allclose(m.geom_friction[g], [0.4, 0.005, 0.0001])
+        np.testing.assert_allclose(m.geom_friction[g], [SIM_FRICTION, 0.005, 0.0001])
     assert m.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
     np.testing.assert_allclose(m.opt.gravity, [0, 0, -9.81])
     assert np.all(m.dof_damping == 0) and np.all(m.dof_frictionloss == 0) and np.all(m.dof_armature == 0)
