@@ -14,7 +14,7 @@ import dataclasses
 import math
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -56,6 +56,7 @@ class Plan:
     report: dict
     errors: IntervalErrors | None = None  # local error of every interval of the final plan
     rounds: list | None = None  # report.json "refinement"
+    dense: dict | None = field(default=None, repr=False)  # the trajectory's 250 Hz samples (Trajectory.sample)
 
     @property
     def status(self) -> str:
@@ -83,7 +84,7 @@ class Plan:
         """Write ``report.json``, ``trajectory.npz`` and ``trajectory.csv`` into the directory ``out``."""
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
-        self.trajectory.save(out, self.__dict__.get("_dense"), robot_spec=self.task.robot, mesh=self.mesh)
+        self.trajectory.save(out, self.dense, robot_spec=self.task.robot, mesh=self.mesh)
         write_json(out / "report.json", self.report)
         return out
 
@@ -298,8 +299,7 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
     report["accurate"] = accurate if res.converged else False
     if res.converged and not accurate:
         report["status"] = INACCURATE
-    result = Plan(task, robot, tr, res, traj, report, errors, rounds)
-    result._dense = dense
+    result = Plan(task, robot, tr, res, traj, report, errors, rounds, dense)
     if out is not None:
         result.save(out)
     return result

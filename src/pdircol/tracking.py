@@ -20,7 +20,7 @@ def track(source, opts: TrackOptions | None = None, progress: bool = True, plot:
     """
     opts = opts or TrackOptions(**options)
     if not isinstance(source, str | Path):
-        dense = source.__dict__.get("_dense") or source.trajectory.sample()
+        dense = source.dense if source.dense is not None else source.trajectory.sample()
         ref = PlanReference(dense["t"], dense["q"], dense["v"], dense["tau"], dense["contact"])
         _, metrics = simulate(source.robot, ref, opts, progress=progress)
         metrics["plan_duration_s"] = ref.duration
