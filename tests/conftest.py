@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="session")
 def jump_plan(tmp_path_factory):
-    """The shipped forward jump, solved once per test session: ``(PlanResult, output directory)``."""
+    """The shipped forward jump, solved once per test session: ``(Plan, output directory)``."""
     from pdircol.planner import plan
     from pdircol.task import load_task
 

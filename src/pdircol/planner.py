@@ -89,9 +89,6 @@ class Plan:
         return out
 
 
-PlanResult = Plan  # the name of earlier releases
-
-
 def build(task: Task, mesh: Mesh | None = None) -> tuple[Robot, Transcription]:
     """Load the robot, derive the task's open options from it and build the NLP (on ``mesh`` if given)."""
     robot = load_robot(task.robot, task.feet, standing=task.standing, torque_limit=task.torque)
