@@ -138,7 +138,7 @@ def main():
             cb.jacobian(zz)
 
         row = {
-            "task": task.name, "knots": tr.K, "constraints": cb.m, "nnz": len(cb.rows),
+            "task": task.name, "knots": tr.layout.n_knots, "constraints": cb.m, "nnz": len(cb.rows),
             "g_ms": median_ms(cb.constraints, z, args.repeat), "jac_ms": median_ms(cb.jacobian, z, args.repeat),
             "g+jac_ms": median_ms(both, z, args.repeat), "check": check,
         }  # fmt: skip

@@ -7,9 +7,9 @@ import tomllib
 import pytest
 
 from pdircol.defaults import FLIGHT_APEX_H, INTERVALS, derived_values, resolve
+from pdircol.ocp.transcription import Transcription
 from pdircol.robot import load_robot
 from pdircol.task import parse_task
-from pdircol.transcription import Transcription
 
 MINIMAL = """
 name = "minimal"

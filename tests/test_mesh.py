@@ -40,21 +40,22 @@ def solved(jump_plan):
 
 def test_refine_keeps_old_knots_and_puts_new_ones_on_the_spline(solved):
     tr, y = solved.transcription, solved.solve.y
-    ratio = np.zeros(tr.M)
-    split = [1, tr.phase_intervals[1][0], tr.phase_intervals[1][-1]]
+    lay = tr.layout
+    ratio = np.zeros(lay.n_intervals)
+    split = [1, lay.phase_intervals[1][0], lay.phase_intervals[1][-1]]
     ratio[split] = [3.0, 30.0, 3.0]
     mesh, y2 = refine(tr, y, ratio)
-    n = pieces(ratio, tr.phase_intervals, tr.task.uniform_dt)
-    assert mesh.n_intervals == tr.M + int((n - 1).sum())
+    n = pieces(ratio, lay.phase_intervals, tr.task.uniform_dt)
+    assert mesh.n_intervals == lay.n_intervals + int((n - 1).sum())
     S, V, U, DT = tr.split(y)
     _, tr2 = build(tr.task, mesh)
     S2, V2, U2, DT2 = tr2.split(np.asarray(y2))
     assert np.isclose(DT2.sum(), DT.sum())
     X, X2, F = np.hstack([S, V]), np.hstack([S2, V2]), tr.state_rates(y)
     new = 0  # walk the old intervals: the first piece starts at the old left knot, the last ends at its right knot
-    for m in range(tr.M):
-        kl = tr.interval_left[m]
-        k2 = tr2.interval_left[new]
+    for m in range(lay.n_intervals):
+        kl = lay.interval_left[m]
+        k2 = tr2.layout.interval_left[new]
         np.testing.assert_array_equal(X2[k2], X[kl])
         for i in range(1, n[m]):
             s = i / n[m]
@@ -65,7 +66,7 @@ def test_refine_keeps_old_knots_and_puts_new_ones_on_the_spline(solved):
         if n[m] > 1:  # a piece may not grow back to the parent's step
             assert np.all(mesh.dt_hi[new : new + n[m]] < DT[m]) and np.all(mesh.dt_lo[new : new + n[m]] <= DT[m] / n[m])
         new += n[m]
-    assert new == tr2.M
+    assert new == tr2.layout.n_intervals
     # the carried-over point is (nearly) feasible: only the split intervals' own error is left in the defects
     g = tr2.constraint_values(np.clip(y2, tr2.lb, tr2.ub))
     st = tr2.constraint_structure()

@@ -4,6 +4,7 @@ import dataclasses
 
 import numpy as np
 
+from pdircol.ocp.bounds import stance_fixes_base
 from pdircol.planner import build
 from pdircol.solver import _Problem
 from pdircol.task import parse_task
@@ -29,7 +30,7 @@ def _fd_check(task, required):
     rng = np.random.default_rng(0)
     free = tr.lb < tr.ub
     y = tr.initial_guess() + 0.01 * rng.standard_normal(tr.n) * free
-    y[tr.K * tr.nw :] = 0.05
+    y[tr.layout.dt_slice] = 0.05
     cb = _Problem(tr, y, progress=False)
     z = y / cb.scale
     J = np.zeros((cb.m, tr.n))
@@ -75,25 +76,26 @@ def test_uniform_steps_and_torque_rate_match_finite_differences():
 def test_layout_boundaries_and_bounds():
     task = small_task()
     robot, tr = build(task)
-    assert tr.K == sum(task.knots) and task.n_nodes == 8
-    assert tr.M == tr.K - task.n_phases
-    assert [b.landing for b in tr.boundaries] == [[], [], [0, 1, 2, 3]]
-    assert [b.lifting for b in tr.boundaries] == [[1, 2], [0, 3], []]
+    lay = tr.layout
+    assert lay.n_knots == sum(task.knots) and task.n_nodes == 8
+    assert lay.n_intervals == lay.n_knots - task.n_phases
+    assert [b.landing for b in lay.boundaries] == [[], [], [0, 1, 2, 3]]
+    assert [b.lifting for b in lay.boundaries] == [[1, 2], [0, 3], []]
     # start standing at rest, end at rest with joints standing and the goal's yaw
-    np.testing.assert_array_equal(tr.lb[tr.s_idx(0)], tr.ub[tr.s_idx(0)])
-    sf = tr.s_idx(tr.K - 1)
+    np.testing.assert_array_equal(tr.lb[lay.s_idx(0)], tr.ub[lay.s_idx(0)])
+    sf = lay.s_idx(lay.n_knots - 1)
     assert tr.lb[sf[0]] == 0.1 and np.isinf(tr.ub[sf[0]])
     assert np.isclose(tr.lb[sf[5]], np.radians(5.0)) and np.isclose(tr.ub[sf[5]], np.radians(5.0))
     np.testing.assert_array_equal(tr.lb[sf[6:]], robot.q_stand[7:])
-    assert np.all(tr.lb[tr.K * tr.nw :] == 0.005) and np.all(tr.ub[tr.K * tr.nw :] == 0.1)
+    assert np.all(tr.lb[lay.n_knots * lay.nw :] == 0.005) and np.all(tr.ub[lay.n_knots * lay.nw :] == 0.1)
     # at rest at the end: joint velocities fixed to 0; the base velocity is left to the four stance feet
-    vf = tr.v_idx(tr.K - 1)
+    vf = lay.v_idx(lay.n_knots - 1)
     assert np.all(tr.lb[vf[6:]] == 0) and np.all(tr.ub[vf[6:]] == 0)
     assert np.all(np.isfinite(tr.ub[vf[:6]])) and np.all(tr.lb[vf[:6]] < tr.ub[vf[:6]])
 
 
 def test_final_base_velocity_is_fixed_unless_the_stance_feet_see_it():
-    _, tr = build(small_task())
+    robot, _ = build(small_task())
     # three or more feet not on one line see all 6 base velocities; two feet miss the rotation about their line
-    assert tr._stance_fixes_base((1, 1, 1, 1)) and tr._stance_fixes_base((0, 1, 1, 1))
-    assert not tr._stance_fixes_base((1, 0, 0, 1)) and not tr._stance_fixes_base((0, 0, 0, 0))
+    assert stance_fixes_base(robot, (1, 1, 1, 1)) and stance_fixes_base(robot, (0, 1, 1, 1))
+    assert not stance_fixes_base(robot, (1, 0, 0, 1)) and not stance_fixes_base(robot, (0, 0, 0, 0))

@@ -86,15 +86,16 @@ def refine(tr, y: np.ndarray, ratio: np.ndarray) -> tuple[Mesh, np.ndarray]:
     parent's share.
     """
     mesh = tr.mesh
-    n = pieces(ratio, tr.phase_intervals, tr.task.uniform_dt)
+    lay = tr.layout
+    n = pieces(ratio, lay.phase_intervals, tr.task.uniform_dt)
     S, V, U, DT = tr.split(y)
     X = np.concatenate([S, V], axis=1)
     F = tr.state_rates(y)
     W, dts, lo, hi, knots = [], [], [], [], []
-    for p, ks in enumerate(tr.phase_knots):
+    for p, ks in enumerate(lay.phase_knots):
         W.append(np.concatenate([X[ks[0]], U[ks[0]]]))
-        for m in tr.phase_intervals[p]:
-            kl, h, c = tr.interval_left[m], DT[m], n[m]
+        for m in lay.phase_intervals[p]:
+            kl, h, c = lay.interval_left[m], DT[m], n[m]
             for i in range(1, c + 1):
                 s = i / c
                 x = X[kl + 1] if i == c else hermite(X[kl], F[kl], X[kl + 1], F[kl + 1], h, s)
@@ -107,7 +108,7 @@ def refine(tr, y: np.ndarray, ratio: np.ndarray) -> tuple[Mesh, np.ndarray]:
                 a = min(mesh.dt_lo[m], 0.5 * h / c)
                 lo += [a] * c
                 hi += [max(PIECE_STEP_SLACK * h / c, a)] * c
-        knots.append(int(n[tr.phase_intervals[p]].sum()) + 1)
+        knots.append(int(n[lay.phase_intervals[p]].sum()) + 1)
     new = Mesh(tuple(knots), np.array(lo), np.array(hi))
     y_new = np.concatenate([np.asarray(W).ravel(), dts])
     return new, y_new

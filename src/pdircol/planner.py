@@ -24,11 +24,11 @@ from .accuracy import IntervalErrors, rollout_errors
 from .coordinates import from_pinocchio
 from .defaults import limits_used, resolve
 from .mesh import Mesh, refine
+from .ocp.transcription import Transcription
 from .robot import Robot, load_robot
 from .solver import SolveResult, solve
 from .task import Task
 from .trajectory import Trajectory, write_json
-from .transcription import Transcription
 
 # Start near the solution: a small barrier parameter, the start kept (almost) where it is, and bound multipliers
 # mu / slack instead of 1 (which would need large constraint multipliers to balance). Measured on jump_forward
@@ -89,10 +89,10 @@ class Plan:
         return out
 
 
-def build(task: Task, mesh: Mesh | None = None) -> tuple[Robot, Transcription]:
+def build(task: Task, mesh: Mesh | None = None, constraints=(), costs=()) -> tuple[Robot, Transcription]:
     """Load the robot, derive the task's open options from it and build the NLP (on ``mesh`` if given)."""
     robot = load_robot(task.robot, task.feet, standing=task.standing, torque_limit=task.torque)
-    return robot, Transcription(resolve(task, robot), robot, mesh)
+    return robot, Transcription(resolve(task, robot), robot, mesh, constraints, costs)
 
 
 def solver_options(task: Task, overrides: dict | None = None) -> dict:
@@ -152,7 +152,7 @@ def start_from(task: Task, robot: Robot, start) -> tuple[Mesh | None, np.ndarray
     tr = Transcription(task, robot)
     y = tr.initial_guess()
     S, V, U, DT = tr.split(y.copy())
-    for p, ks in enumerate(tr.phase_knots):
+    for p, ks in enumerate(tr.layout.phase_knots):
         sel = np.arange(len(t_old))
         t0, t1 = t_old[0] + (t_old[-1] - t_old[0]) * np.array([p, p + 1]) / task.n_phases
         tt = np.linspace(t0, t1, len(ks))
@@ -163,7 +163,7 @@ def start_from(task: Task, robot: Robot, start) -> tuple[Mesh | None, np.ndarray
             S[k] = (1 - w) * s_old[a] + w * s_old[b]
             V[k] = (1 - w) * v_old[a] + w * v_old[b]
             U[k] = (1 - w) * tau_old[a] + w * tau_old[b]
-        DT[tr.phase_intervals[p]] = max(t1 - t0, 1e-3) / max(len(ks) - 1, 1)
+        DT[tr.layout.phase_intervals[p]] = max(t1 - t0, 1e-3) / max(len(ks) - 1, 1)
     y = np.concatenate([np.concatenate([S, V, U], axis=1).ravel(), DT])
     return None, np.clip(y, tr.lb, tr.ub)
 
@@ -171,8 +171,9 @@ def start_from(task: Task, robot: Robot, start) -> tuple[Mesh | None, np.ndarray
 def _round_record(i, tr, res, errors, ratio, split) -> dict:
     worst = errors.worst()
     return {
-        "round": i, "knots": tr.mesh.n_instants, "knots_per_phase": list(tr.mesh.knots), "intervals": tr.M,
-        "split": split, "status": res.status, "iterations": res.iterations, "solve_time_s": res.solve_time_s,
+        "round": i, "knots": tr.mesh.n_instants, "knots_per_phase": list(tr.mesh.knots),
+        "intervals": tr.layout.n_intervals, "split": split, "status": res.status, "iterations": res.iterations,
+        "solve_time_s": res.solve_time_s,
         "build_time_s": res.build_time_s, "max_error": worst, "max_error_ratio": float(ratio.max(initial=0.0)),
         "intervals_over_tolerance": int(np.sum(ratio > 1.0)),
     }  # fmt: skip
@@ -210,7 +211,7 @@ def solve_accurately(task: Task, robot: Robot, tr: Transcription, y0, options: d
         t_build = time.perf_counter()
         mesh, y_next = refine(tr, res.y, ratio)
         split = int(np.sum(ratio > 1.0))
-        tr_next = Transcription(task, robot, mesh)
+        tr_next = tr.with_mesh(mesh)
         res_next = solve(tr_next, y0=y_next, options=REFINE_START_OPTIONS | options, progress=progress,
                          build_start=t_build)  # fmt: skip
         if not res_next.converged:  # keep the converged (if inaccurate) plan of the round before
@@ -265,13 +266,15 @@ def make_report(task: Task, res: SolveResult, traj: Trajectory, checks: dict, ex
 
 
 def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Path | None = None,
-         options: dict | None = None, progress: bool = True) -> Plan:  # fmt: skip
+         options: dict | None = None, progress: bool = True, constraints=(), costs=()) -> Plan:  # fmt: skip
     """Solve ``task`` to its accuracy tolerance (refining the mesh as needed) and return the :class:`Plan`; with
     ``out`` also write ``report.json``, ``trajectory.npz`` and ``trajectory.csv`` there.
 
     ``warm_start``: a previous :class:`Plan` or the path of its ``trajectory.npz``.
     ``options``: IPOPT options over the task's ``[solver]``. ``progress``: IPOPT's iterations and one line per
-    refinement round on stderr.
+    refinement round on stderr. ``constraints`` / ``costs``: a user's constraint sets and cost terms
+    (:mod:`pdircol.ocp.custom`, or subclasses of :class:`~pdircol.ocp.constraints.ConstraintSet` and
+    :class:`~pdircol.ocp.costs.CostTerm`), added to the task's on every mesh.
     """
     start = warm_start
     t0 = time.perf_counter()
@@ -281,7 +284,7 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
             print(f"pdircol: note: {line}", file=sys.stderr)
     task = resolve(task, robot)
     mesh, y0 = start_from(task, robot, start) if start is not None else (None, None)
-    tr = Transcription(task, robot, mesh)
+    tr = Transcription(task, robot, mesh, constraints, costs)
     opts = solver_options(task, options)
     first = WARM_START_OPTIONS | opts if start is not None else opts
     tr, res, errors, rounds = solve_accurately(task, robot, tr, y0, opts, first, progress, build_start=t0)

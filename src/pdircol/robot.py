@@ -333,7 +333,7 @@ def _assume_standing(robot: Robot) -> None:
     if _stands_reasonably(robot):
         return
     from .coordinates import from_pinocchio
-    from .guess import inverse_kinematics
+    from .posture import inverse_kinematics
 
     m, d = robot.model, robot.model.createData()
     pin.framesForwardKinematics(m, d, robot.q_stand)

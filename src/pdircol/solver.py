@@ -1,4 +1,4 @@
-"""IPOPT on a :class:`~pdircol.transcription.Transcription`, through cyipopt (IPOPT 3.14 + MUMPS).
+"""IPOPT on a :class:`~pdircol.ocp.transcription.Transcription`, through cyipopt (IPOPT 3.14 + MUMPS).
 
 Exact sparse first derivatives; the Hessian of the Lagrangian is approximated by L-BFGS (Pinocchio has no
 second derivatives of the constrained dynamics). Variables are scaled so that all are of order one.
@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import ipopt_c
-from .transcription import Transcription
+from .ocp.transcription import Transcription
 
 DEFAULT_OPTIONS = {
     "tol": 1e-6,
@@ -80,9 +80,10 @@ class _Problem:
         self.progress = progress
         n = tr.n
         scale = np.ones(n)
-        W = scale[: tr.K * tr.nw].reshape(tr.K, tr.nw)
-        W[:, tr.nx :] = np.maximum(tr.robot.tau_limit, 1.0) * 0.5
-        scale[tr.K * tr.nw :] = tr.task.dt[1]
+        lay = tr.layout
+        W = scale[: lay.n_knots * lay.nw].reshape(lay.n_knots, lay.nw)
+        W[:, lay.nx :] = np.maximum(tr.robot.tau_limit, 1.0) * 0.5
+        scale[lay.dt_slice] = tr.task.dt[1]
         self.scale = scale
         st = tr.constraint_structure()  # static: only the values change between evaluations
         self.rows, self.cols, self.names = st.rows, st.cols, st.names

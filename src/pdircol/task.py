@@ -17,6 +17,7 @@ from .friction import DEFAULT_FRICTION, min_normal_force
 INF = math.inf
 LIFTOFF_MARGIN = 1.5  # a lift-off force bound this far above the cone's smallest normal force
 GOAL_KEYS = ("x", "y", "z", "roll_deg", "pitch_deg", "yaw_deg")
+COST_TERMS = ("joint_velocity", "torque", "base_acceleration", "torque_rate")  # [cost] weights (pdircol.ocp.costs)
 
 
 @dataclass
@@ -229,7 +230,7 @@ def parse_task(doc: dict, path: str | None = None) -> Task:
     accuracy = _accuracy(_table(doc, "accuracy"))
 
     cost = _table(doc, "cost")
-    _check_keys(cost, ("joint_velocity", "torque", "base_acceleration", "torque_rate"), "cost")
+    _check_keys(cost, COST_TERMS, "cost")
     cost = {k: _num(v, f"cost.{k}") for k, v in cost.items()}
     for k, v in cost.items():
         if v < 0:

@@ -39,13 +39,10 @@ class Trajectory:
     @classmethod
     def from_solution(cls, tr, y) -> Trajectory:
         S, V, U, DT = tr.split(y)
-        t = np.zeros(tr.K)
-        dt_after = {k: DT[i] for i, (k, _) in enumerate(tr.intervals)}
-        for k in range(1, tr.K):  # a post-switch knot keeps the switching time of the knot before it
-            t[k] = t[k - 1] + (dt_after[k - 1] if tr.knot_phase[k] == tr.knot_phase[k - 1] else 0.0)
+        lay = tr.layout
+        t = lay.knot_times(DT)  # a post-switch knot keeps the switching time of the knot before it
         q = np.array([to_pinocchio(s) for s in S])
-        contact = np.array([tr.task.contacts[p] for p in tr.knot_phase], dtype=bool)
-        return cls(tr.robot, t, q, V.copy(), U.copy(), contact, tr.knot_phase.copy(), list(tr.task.contacts))
+        return cls(tr.robot, t, q, V.copy(), U.copy(), lay.contact.copy(), lay.knot_phase.copy(), list(lay.contacts))
 
     @classmethod
     def load(cls, path, robot: Robot) -> Trajectory:

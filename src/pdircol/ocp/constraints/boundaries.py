@@ -1,0 +1,144 @@
+"""Phase switches (paper section IV.B): continuity, the projected impact (eq. 22), guards (eq. 18), lift-off
+force (section VI.A.1), impulse bound (section VII.2) and the landing feet's touchdown speed."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..sparse import BoundaryItem, Group, Order, int_columns
+from .base import ConstraintSet
+
+
+def _switch_knots(layout):
+    """Pre- and post-switch knots of every boundary."""
+    return int_columns([(b.k_minus, b.k_plus) for b in layout.boundaries], 2)
+
+
+def landing_boundaries(layout) -> list[int]:
+    return [bi for bi, b in enumerate(layout.boundaries) if b.landing]
+
+
+def landing_feet(layout) -> list[tuple[int, int]]:
+    """``(boundary, foot)`` of every foot that lands."""
+    return [(bi, j) for bi in landing_boundaries(layout) for j in layout.boundaries[bi].landing]
+
+
+def _key(bi, item, *foot):
+    return (Order.BOUNDARY, bi, item, *foot)
+
+
+class PositionContinuity(ConstraintSet):
+    """``q`` is continuous across every switch."""
+
+    name = "q_continuity"
+
+    def groups(self, layout, task, robot):
+        km, kp = _switch_knots(layout)
+        eye = np.eye(layout.nv)
+        s = layout.s_cols
+        return [Group("q_continuity", [_key(bi, BoundaryItem.POSITION) for bi in range(len(km))], layout.nv, 0.0, 0.0,
+                      lambda ev: ev.S[kp] - ev.S[km], [(s[km], -eye), (s[kp], eye)])]  # fmt: skip
+
+
+class ImpactVelocity(ConstraintSet):
+    """The projected impact (eq. 22) where feet land: ``v+`` is the post-impact velocity of ``v-``
+    (:class:`~pdircol.dynamics.ImpactMap`); elsewhere the velocity is continuous (lift-off)."""
+
+    name = "impact"
+
+    def groups(self, layout, task, robot):
+        km, kp = _switch_knots(layout)
+        eye = np.eye(layout.nv)
+        s, v = layout.s_cols, layout.v_cols
+        li = landing_boundaries(layout)
+        kml, kpl = km[li], kp[li]
+        impact = Group("impact", [_key(bi, BoundaryItem.VELOCITY) for bi in li], layout.nv, 0.0, 0.0,
+                       lambda ev: ev.V[kpl] - np.array([ev.impacts[bi][0] for bi in li]),
+                       [(s[kml], lambda ev: -np.array([ev.impact_derivatives[bi][1] for bi in li])),
+                        (v[kml], lambda ev: -np.array([ev.impact_derivatives[bi][2] for bi in li])),
+                        (v[kpl], eye)])  # fmt: skip
+        ci = [bi for bi, b in enumerate(layout.boundaries) if not b.landing]
+        kmc, kpc = km[ci], kp[ci]
+        continuity = Group("v_continuity", [_key(bi, BoundaryItem.VELOCITY) for bi in ci], layout.nv, 0.0, 0.0,
+                           lambda ev: ev.V[kpc] - ev.V[kmc], [(v[kmc], -eye), (v[kpc], eye)])  # fmt: skip
+        return [impact, continuity]
+
+
+class ImpulseBound(ConstraintSet):
+    """``|v+ - v-| <= limits.impulse_bound`` at every landing (section VII.2), when the task sets it."""
+
+    name = "impulse_bound"
+
+    def groups(self, layout, task, robot):
+        if task.impulse_bound is None:
+            return []
+        km, kp = _switch_knots(layout)
+        li = landing_boundaries(layout)
+        kml, kpl = km[li], kp[li]
+        d, eye, v = task.impulse_bound, np.eye(layout.nv), layout.v_cols
+        return [Group("impulse_bound", [_key(bi, BoundaryItem.IMPULSE) for bi in li], layout.nv, -d, d,
+                      lambda ev: ev.V[kpl] - ev.V[kml], [(v[kml], -eye), (v[kpl], eye)])]  # fmt: skip
+
+
+class LandingGuard(ConstraintSet):
+    """Guard (eq. 18): a landing foot is on the ground at the switch (``z <= limits.guard_tolerance``; the
+    penetration bound keeps it above)."""
+
+    name = "guard"
+
+    def groups(self, layout, task, robot):
+        km, _ = _switch_knots(layout)
+        guards = landing_feet(layout)
+        gk, gj = km[[bi for bi, _ in guards]], np.array([j for _, j in guards], dtype=int)
+        return [Group("guard", [_key(bi, BoundaryItem.GUARD, j) for bi, j in guards], 1, -np.inf,
+                      task.guard_tolerance, lambda ev: ev.pK[gk, gj, 2][:, None],
+                      [(layout.s_cols[gk], lambda ev: ev.JK[gk, gj, 2][:, None])])]  # fmt: skip
+
+
+class TouchdownSpeed(ConstraintSet):
+    """A landing foot arrives nearly vertically: its horizontal speed just before impact is within
+    ``limits.touchdown_speed`` (no sliding at impact)."""
+
+    name = "touchdown_speed"
+
+    def _points(self, layout):
+        km, _ = _switch_knots(layout)
+        guards = landing_feet(layout)
+        return guards, km[[bi for bi, _ in guards]], np.array([j for _, j in guards], dtype=int)
+
+    def velocity_points(self, layout, task, robot):
+        if not math.isfinite(task.touchdown_speed):
+            return super().velocity_points(layout, task, robot)
+        return self._points(layout)[1:]
+
+    def groups(self, layout, task, robot):
+        if not math.isfinite(task.touchdown_speed):
+            return []
+        guards, gk, gj = self._points(layout)
+        vt = task.touchdown_speed
+        return [Group("touchdown_speed", [_key(bi, BoundaryItem.TOUCHDOWN_SPEED, j) for bi, j in guards], 2, -vt, vt,
+                      lambda ev: ev.velK[gk, gj, :2],
+                      [(layout.s_cols[gk], lambda ev: ev.WsK[gk, gj, :2]),
+                       (layout.v_cols[gk], lambda ev: ev.WvK[gk, gj, :2])])]  # fmt: skip
+
+
+class LiftoffForce(ConstraintSet):
+    """A lifting foot's vertical contact force at the last knot before lift-off is at most
+    ``limits.liftoff_force`` (section VI.A.1: the foot unloads before it leaves)."""
+
+    name = "liftoff_force"
+
+    def groups(self, layout, task, robot):
+        if not math.isfinite(task.liftoff_force):
+            return []
+        km, _ = _switch_knots(layout)
+        lift = []  # (boundary = its old phase, foot, row of the foot's vertical force in lambda)
+        for bi, b in enumerate(layout.boundaries):
+            stance = [j for j in range(layout.nfeet) if b.old[j]]
+            lift += [(bi, j, 3 * stance.index(j) + 2) for j in b.lifting]
+        return [Group("liftoff_force", [_key(bi, BoundaryItem.LIFTOFF, j) for bi, j, _ in lift], 1, -np.inf,
+                      task.liftoff_force, lambda ev: np.array([[ev.lamK[bi][-1, row]] for bi, _, row in lift]),
+                      [(layout.w_cols[km[[bi for bi, _, _ in lift]]],
+                        lambda ev: np.array([ev.LK[bi][-1, row][None] for bi, _, row in lift]))])]  # fmt: skip

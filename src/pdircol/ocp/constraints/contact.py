@@ -1,0 +1,147 @@
+"""Contact: friction cones (eq. 24-25) on the forces recovered from state and torque, no ground penetration
+(eq. 26), stance feet at their touchdown point and still, swing feet lifted."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ...friction import smoothed_cone
+from ..sparse import Group, Order, int_columns
+from .base import ConstraintSet
+
+
+def stance_points(layout):
+    """``drift``: (knot, foot, touchdown knot) of every stance foot after its touchdown; ``speed``: (knot, foot)
+    of those whose velocity is not already zero by the impact map (post-impact knots: ``Jc v+ = 0`` exactly)."""
+    drift, speed = [], []
+    for (k, j), ktd in layout.touchdown.items():
+        if k == 0 or k == ktd:
+            continue
+        drift.append((k, j, ktd))
+        if not any(b.k_plus == k and j in b.landing for b in layout.boundaries):
+            speed.append((k, j))
+    return drift, speed
+
+
+class FrictionCone(ConstraintSet):
+    """eq. 25, smoothed (:func:`pdircol.friction.smoothed_cone`), for every stance foot at every knot and interval
+    midpoint (the midpoint forces through ``x_c``, ``u_c``: the Hermite-Simpson chain rule)."""
+
+    name = "friction"
+
+    def groups(self, layout, task, robot):
+        mu, nx = task.friction, layout.nx
+        kl = layout.interval_left
+
+        def rows(lam):
+            return smoothed_cone(lam.reshape(lam.shape[0], -1, 3), mu)[0]
+
+        def gradient(lam, dlam):
+            """Cone rows' derivatives ``(n, nst, c)`` from ``dlam (n, 3 nst, c)``, the forces' derivatives."""
+            grad = smoothed_cone(lam.reshape(lam.shape[0], -1, 3), mu)[1]
+            n, nst = grad.shape[:2]
+            return np.einsum("nfi,nfic->nfc", grad, dlam.reshape(n, nst, 3, -1))
+
+        def midpoint_jacobian(ev, p):
+            """The midpoint cones of phase ``p`` w.r.t. ``w_l``, ``w_r`` and ``dt``."""
+            memo = ev.memo.setdefault("cone_mid_jac", {})
+            if p not in memo:
+                sl = layout.interval_slices[p]
+                G = gradient(ev.lamC[p], ev.LC[p])  # w.r.t. [x_c, u_c]
+                Gx, half_Gu = G[..., :nx], 0.5 * G[..., nx:]
+                d_l = Gx @ ev.dcl[sl]
+                d_l[..., nx:] += half_Gu
+                d_r = Gx @ ev.dcr[sl]
+                d_r[..., nx:] += half_Gu
+                d_dt = np.einsum("nfi,ni->nf", Gx, ev.dcdt[sl])[..., None]
+                memo[p] = (d_l, d_r, d_dt)
+            return memo[p]
+
+        out = []
+        for p, ks in enumerate(layout.phase_knots):
+            nst = sum(layout.contacts[p])
+            if not nst:
+                continue
+            out.append(Group("friction_knot", [(Order.FRICTION_KNOT, k) for k in ks], nst, -np.inf, 0.0,
+                             lambda ev, p=p: rows(ev.lamK[p]),
+                             [(layout.w_cols[ks], lambda ev, p=p: gradient(ev.lamK[p], ev.LK[p]))]))  # fmt: skip
+            iv = layout.phase_intervals[p]
+            out.append(Group("friction_mid", [(Order.FRICTION_MIDPOINT, m) for m in iv], nst, -np.inf, 0.0,
+                             lambda ev, p=p: rows(ev.lamC[p]),
+                             [(layout.w_cols[kl[iv]], lambda ev, p=p: midpoint_jacobian(ev, p)[0]),
+                              (layout.w_cols[kl[iv] + 1], lambda ev, p=p: midpoint_jacobian(ev, p)[1]),
+                              (layout.dt_cols[iv], lambda ev, p=p: midpoint_jacobian(ev, p)[2])]))  # fmt: skip
+        return out
+
+
+class Penetration(ConstraintSet):
+    """eq. 26: every foot at every knot but the fixed first one is above the ground (``z >= -tolerance``)."""
+
+    name = "penetration"
+
+    def groups(self, layout, task, robot):
+        K = layout.n_knots
+        return [Group("penetration", [(Order.PENETRATION, k) for k in range(1, K)], layout.nfeet,
+                      -task.penetration_tolerance, np.inf, lambda ev: ev.pK[1:, :, 2],
+                      [(layout.s_cols[1:], lambda ev: ev.JK[1:, :, 2, :])])]  # fmt: skip
+
+
+class StanceDrift(ConstraintSet):
+    """Stance feet stay within ``limits.stance_drift`` of their touchdown point: a bound on the collocation drift
+    (the dynamics keep the foot still only at knots and midpoints), inactive when it is small. Per-axis boxes of
+    half-width limit / sqrt(3), so the Euclidean norm stays within the limit."""
+
+    name = "stance_drift"
+
+    def groups(self, layout, task, robot):
+        drift, _ = stance_points(layout)
+        box = task.stance_drift / np.sqrt(3.0)
+        out = []
+        for moving in (True, False):  # touchdown at a later knot, or at the fixed first one (no derivative)
+            sel = [(k, j, ktd) for k, j, ktd in drift if (ktd > 0) == moving]
+            dk, dj, dtd = int_columns(sel, 3)
+            parts = [(layout.s_cols[dk], lambda ev, dk=dk, dj=dj: ev.JK[dk, dj])]
+            if moving:
+                parts.append((layout.s_cols[dtd], lambda ev, dtd=dtd, dj=dj: -ev.JK[dtd, dj]))
+            out.append(Group("stance_drift", [(Order.STANCE, k, j, 0) for k, j, _ in sel], 3, -box, box,
+                             lambda ev, dk=dk, dj=dj, dtd=dtd: ev.pK[dk, dj] - ev.pK[dtd, dj], parts))  # fmt: skip
+        return out
+
+
+class StanceSpeed(ConstraintSet):
+    """Stance feet are (nearly) still at the knots: speed within ``limits.stance_speed`` (per-axis boxes of
+    limit / sqrt(3))."""
+
+    name = "stance_speed"
+
+    def _points(self, layout):
+        return int_columns(stance_points(layout)[1], 2)
+
+    def velocity_points(self, layout, task, robot):
+        return tuple(self._points(layout))
+
+    def groups(self, layout, task, robot):
+        speed = stance_points(layout)[1]
+        sk, sj = self._points(layout)
+        box = task.stance_speed / np.sqrt(3.0)
+        return [Group("stance_speed", [(Order.STANCE, k, j, 1) for k, j in speed], 3, -box, box,
+                      lambda ev: ev.velK[sk, sj],
+                      [(layout.s_cols[sk], lambda ev: ev.WsK[sk, sj]),
+                       (layout.v_cols[sk], lambda ev: ev.WvK[sk, sj])])]  # fmt: skip
+
+
+class SwingHeight(ConstraintSet):
+    """Swing feet are at least ``limits.swing_height`` above the ground at the middle knot of each phase they
+    swing in."""
+
+    name = "swing_height"
+
+    def groups(self, layout, task, robot):
+        if task.swing_height <= 0:
+            return []
+        swing = [(p, ks[len(ks) // 2], j) for p, ks in enumerate(layout.phase_knots) for j in range(layout.nfeet)
+                 if not layout.contacts[p][j] and ks[len(ks) // 2] > 0]  # fmt: skip
+        _, wk, wj = int_columns(swing, 3)
+        return [Group("swing_height", [(Order.SWING, p, j) for p, _, j in swing], 1, task.swing_height, np.inf,
+                      lambda ev: ev.pK[wk, wj, 2][:, None],
+                      [(layout.s_cols[wk], lambda ev: ev.JK[wk, wj, 2][:, None])])]  # fmt: skip

@@ -1,0 +1,55 @@
+"""Postures from foot positions: inverse kinematics of the feet (damped Gauss-Newton on Pinocchio's frame
+Jacobians) and quasi-static torques ``S^T tau + Jc^T f = g(q)`` (least squares). Used for the standing crouch of a
+model (:mod:`pdircol.robot`) and the initial guess (:mod:`pdircol.ocp.guess`)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from .coordinates import to_pinocchio
+
+IK_ITERATIONS = 30
+IK_DAMPING = 1e-6
+IK_POSTURE_WEIGHT = 1e-3
+
+
+def inverse_kinematics(robot, base_s: np.ndarray, targets: np.ndarray, q_joints0: np.ndarray) -> np.ndarray:
+    """Joint angles putting the feet at ``targets (nfeet, 3)`` for a fixed base pose (damped least squares)."""
+    model, data = robot.model, robot.data
+    q = to_pinocchio(np.concatenate([base_s, q_joints0]))
+    nu = robot.nu
+    for _ in range(IK_ITERATIONS):
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacements(model, data)
+        err = np.concatenate([targets[j] - data.oMf[f].translation for j, f in enumerate(robot.foot_ids)])
+        if np.max(np.abs(err)) < 1e-6:
+            break
+        J = np.vstack(
+            [pin.getFrameJacobian(model, data, f, pin.LOCAL_WORLD_ALIGNED)[:3, 6:] for f in robot.foot_ids]
+        )
+        post = IK_POSTURE_WEIGHT * (robot.q_stand[7:] - q[7:])
+        H = J.T @ J + (IK_DAMPING + IK_POSTURE_WEIGHT) * np.eye(nu)
+        dq = np.linalg.solve(H, J.T @ err + IK_POSTURE_WEIGHT * post)
+        q[7:] = np.clip(q[7:] + dq, robot.q_lower, robot.q_upper)
+    return q[7:]
+
+
+def quasi_static_torque(robot, q: np.ndarray, mask) -> np.ndarray:
+    """Least-squares ``tau`` with ``S^T tau + Jc^T f = g(q)`` for the stance feet of ``mask``."""
+    g = pin.computeGeneralizedGravity(robot.model, robot.data, q)
+    if not any(mask):
+        return g[6:].copy()
+    pin.computeJointJacobians(robot.model, robot.data, q)
+    pin.updateFramePlacements(robot.model, robot.data)
+    Jc = np.vstack(
+        [
+            pin.getFrameJacobian(robot.model, robot.data, f, pin.LOCAL_WORLD_ALIGNED)[:3]
+            for f, m in zip(robot.foot_ids, mask, strict=True)
+            if m
+        ]
+    )
+    S_T = np.vstack([np.zeros((6, robot.nu)), np.eye(robot.nu)])
+    A = np.hstack([S_T, Jc.T])
+    x = np.linalg.lstsq(A, g, rcond=None)[0]
+    return x[: robot.nu]
