@@ -24,9 +24,9 @@ def small_task(**limits):
     return parse_task(doc)
 
 
-def _fd_check(task, required):
+def _fd_check(task, required, constraints=(), costs=(), fd_tol=1e-6):
     """Every constraint group's Jacobian and the objective's gradient against central finite differences."""
-    _, tr = build(task)
+    _, tr = build(task, constraints=constraints, costs=costs)
     rng = np.random.default_rng(0)
     free = tr.lb < tr.ub
     y = tr.initial_guess() + 0.01 * rng.standard_normal(tr.n) * free
@@ -49,7 +49,7 @@ def _fd_check(task, required):
         scale = max(1.0, np.abs(fd[rows][:, free]).max())
         err = np.abs(J[rows][:, free] - fd[rows][:, free]).max()
         # the smoothed cone sqrt(fx^2 + fy^2 + eps^2) has curvature 1/eps near f_xy = 0: FD error ~1e-6 there
-        tol = 1e-5 if name.startswith("friction") else 1e-6
+        tol = 1e-5 if name.startswith("friction") else fd_tol
         assert err <= tol * scale, f"{name}: {err:.2e} (scale {scale:.1e})"
     # nothing outside the declared sparsity structure
     mask = np.zeros_like(J, dtype=bool)
@@ -59,6 +59,7 @@ def _fd_check(task, required):
     gfd = np.array([(tr.objective(y + eps * e, False) - tr.objective(y - eps * e, False)) / (2 * eps)
                     for e in np.eye(tr.n)[free]])  # fmt: skip
     np.testing.assert_allclose(g[free], gfd, atol=1e-7)
+    return tr, y
 
 
 def test_jacobian_and_gradient_match_finite_differences():

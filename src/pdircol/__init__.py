@@ -11,13 +11,18 @@ The public API::
     pdircol.track(plan, mass_scale=1.1)                    # MuJoCo under the whole-body controller
     plan.save("runs/jump")                                 # report.json, trajectory.npz, trajectory.csv
     pdircol.plan(task, warm_start=plan)                    # re-solve from a previous plan
+    pdircol.plan(task, constraints=[pdircol.FootPosition("lf_foot", 0.3, np.inf, phase=2, where="first",
+                 axes="x", relative=True)])                # a user's constraints and costs (pdircol.ocp.custom)
 """
 
 from __future__ import annotations
 
 __version__ = "0.1.0"
 
-__all__ = ["Plan", "Task", "Tolerance", "TrackOptions", "load_task", "parse_task", "plan", "track", "verify"]
+__all__ = [
+    "ConstraintSet", "CostTerm", "FootPosition", "KnotFunction", "KnotFunctionCost", "Plan", "Task", "Tolerance",
+    "TrackOptions", "load_task", "parse_task", "plan", "track", "verify",
+]  # fmt: skip
 
 
 def __getattr__(name):  # lazy: importing pdircol does not load Pinocchio, IPOPT or MuJoCo
@@ -37,6 +42,18 @@ def __getattr__(name):  # lazy: importing pdircol does not load Pinocchio, IPOPT
         from .simulation import TrackOptions
 
         return TrackOptions
+    if name in ("FootPosition", "KnotFunction", "KnotFunctionCost"):
+        from .ocp import custom
+
+        return getattr(custom, name)
+    if name == "ConstraintSet":
+        from .ocp.constraints import ConstraintSet
+
+        return ConstraintSet
+    if name == "CostTerm":
+        from .ocp.costs import CostTerm
+
+        return CostTerm
     if name == "track":
         from .tracking import track
 

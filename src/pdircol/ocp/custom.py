@@ -44,20 +44,24 @@ def select_knots(layout: Layout, phase: int | None = None, where: str | int = "a
 
 
 class FootPosition(ConstraintSet):
-    """``lo <= p_foot <= hi`` (world frame, the axes given) at the chosen knots, e.g. a foothold region."""
+    """``lo <= p_foot <= hi`` (world frame, the axes given) at the chosen knots, e.g. a foothold region; with
+    ``relative`` the bounds are offsets from the foot's position in the standing pose."""
 
     def __init__(self, foot: str | int, lo, hi, phase: int | None = None, where: str | int = "all",
-                 axes: str = "xyz"):  # fmt: skip
-        self.foot, self.phase, self.where = foot, phase, where
+                 axes: str = "xyz", relative: bool = False):  # fmt: skip
+        self.foot, self.phase, self.where, self.relative = foot, phase, where, relative
         self.axes = ["xyz".index(a) for a in axes]
         self.lo, self.hi = np.broadcast_to(lo, len(self.axes)), np.broadcast_to(hi, len(self.axes))
         self.name = f"foot_position_{foot}"
 
     def groups(self, layout, task, robot):
+        if isinstance(self.foot, str) and self.foot not in robot.feet:
+            raise ValueError(f"{self.name}: {self.foot!r} is not one of the task's feet {robot.feet}")
         j = robot.feet.index(self.foot) if isinstance(self.foot, str) else int(self.foot)
         ks = select_knots(layout, self.phase, self.where)
         ax = np.array(self.axes)
-        return [Group(self.name, [(int(k),) for k in ks], len(ax), self.lo, self.hi,
+        offset = robot.foot_positions(robot.q_stand)[j, ax] if self.relative else 0.0
+        return [Group(self.name, [(int(k),) for k in ks], len(ax), self.lo + offset, self.hi + offset,
                       lambda ev: ev.pK[ks, j][:, ax], [(layout.s_cols[ks], lambda ev: ev.JK[ks, j][:, ax])])]
 
 
