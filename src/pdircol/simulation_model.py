@@ -39,6 +39,7 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
+from . import meshes
 from .robot import Robot
 
 # Contact parameters of the feet and the floor (identical on both, so MuJoCo's mixing rules do not matter).
@@ -159,46 +160,10 @@ def _cache_dir(robot: Robot, cache_dir) -> str:
     return os.fspath(cache_dir)
 
 
-def _write_stl(path: str, vertices: np.ndarray, triangles: np.ndarray) -> None:
-    """Binary STL (written to a temporary file, then renamed: safe against concurrent builders)."""
-    tri = vertices[triangles]  # (n, 3, 3)
-    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    length = np.linalg.norm(normal, axis=1, keepdims=True)
-    normal = np.divide(normal, length, out=np.zeros_like(normal), where=length > 0)
-    rec = np.zeros(len(tri), dtype=[("n", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])
-    rec["n"], rec["v"] = normal, tri
-    tmp = f"{path}.{os.getpid()}.tmp"
-    with open(tmp, "wb") as f:
-        f.write(b"pdircol mesh export".ljust(80, b"\0"))
-        f.write(np.uint32(len(tri)).tobytes())
-        f.write(rec.tobytes())
-    os.replace(tmp, path)
-
-
-def _decimate(vertices: np.ndarray, triangles: np.ndarray, max_tris: int) -> tuple[np.ndarray, np.ndarray]:
-    """Vertex-clustering decimation to at most ``max_tris`` triangles (visual use only)."""
-    lo, hi = vertices.min(0), vertices.max(0)
-    cell = max(float(np.linalg.norm(hi - lo)), 1e-9) / 512
-    while True:
-        _, inverse, counts = np.unique(
-            np.floor((vertices - lo) / cell).astype(np.int64), axis=0, return_inverse=True, return_counts=True
-        )
-        inverse = inverse.reshape(-1)
-        tri = inverse[triangles]
-        tri = tri[(tri[:, 0] != tri[:, 1]) & (tri[:, 1] != tri[:, 2]) & (tri[:, 0] != tri[:, 2])]
-        _, first = np.unique(np.sort(tri, axis=1), axis=0, return_index=True)
-        tri = tri[np.sort(first)]
-        if len(tri) <= max_tris:
-            merged = np.zeros((len(counts), 3))
-            np.add.at(merged, inverse, vertices)
-            return merged / counts[:, None], tri
-        cell *= 1.4
-
-
 def _mesh_stl(obj: pin.GeometryObject, directory: str) -> str | None:
     """STL file of the (already scaled) BVH mesh Pinocchio loaded for ``obj``, exported once and cached."""
     geom = obj.geometry
-    if not hasattr(geom, "vertices") or not hasattr(geom, "tri_indices"):
+    if not meshes.is_bvh(geom):
         return None
     src = str(getattr(obj, "meshPath", "") or obj.name)
     scale = np.asarray(getattr(obj, "meshScale", np.ones(3)), dtype=float)
@@ -209,12 +174,11 @@ def _mesh_stl(obj: pin.GeometryObject, directory: str) -> str | None:
         return path
     if geom.num_tris == 0:
         return None
-    vertices = np.asarray(geom.vertices(), dtype=float).reshape(-1, 3)
-    triangles = np.array([[t[0], t[1], t[2]] for t in (geom.tri_indices(i) for i in range(geom.num_tris))])
+    vertices, triangles = meshes.bvh_triangles(geom)
     if len(triangles) > _MAX_STL_FACES:
-        vertices, triangles = _decimate(vertices, triangles, _MAX_STL_FACES)
+        vertices, triangles = meshes.decimate(vertices, triangles, _MAX_STL_FACES)
     os.makedirs(directory, exist_ok=True)
-    _write_stl(path, vertices, triangles)
+    meshes.write_stl(path, vertices, triangles)
     return path
 
 
