@@ -119,14 +119,71 @@ def distribute_knots(n_nodes: int, n_phases: int) -> list[int]:
     return [c + 1 for c in counts]
 
 
+def _times(value, fld: str) -> tuple[float, float]:
+    lo, hi = _interval(value, fld, allow_scalar=False)
+    if lo < 0:
+        raise TaskError(fld, "times must be non-negative")
+    return lo, hi
+
+
+def _step(value, fld: str) -> tuple[float, float]:
+    lo, hi = _times(value, fld)
+    if lo <= 0:
+        raise TaskError(fld, "the minimum time step must be positive, e.g. [0.005, 0.1]")
+    return lo, hi
+
+
+def _torque(value, fld: str) -> float | list[float]:
+    return [_num(x, fld, True) for x in value] if isinstance(value, list) else _num(value, fld, True)
+
+
+# The [limits] table: key -> reader (value, field name) -> the Task field's value; defaults are the Task's.
+LIMITS = {
+    "torque": _torque,  # Nm, one number or one per joint (model order); else the model's effort limits
+    "friction": lambda v, f: _num(v, f, True),
+    "dt": _step,
+    "swing_dt": _step,
+    "switch_dt": _step,
+    "total_time": _times,
+    "phase_duration": _times,
+    "flight_duration": _times,
+    "guard_tolerance": lambda v, f: _num(v, f, True),
+    "penetration_tolerance": lambda v, f: _num(v, f, True),
+    "stance_drift": lambda v, f: _num(v, f, True),
+    "stance_speed": lambda v, f: _num(v, f, True),
+    "liftoff_force": lambda v, f: _num(v, f, True),
+    "impulse_bound": lambda v, f: _num(v, f, True),
+    "touchdown_speed": lambda v, f: _num(v, f, True),
+    "swing_height": _num,
+    "base_velocity": lambda v, f: _num(v, f, True),
+}
+
+
 def parse_task(doc: dict, path: str | None = None) -> Task:
     """Validate a task dictionary (as read from TOML) and build a :class:`Task`."""
     _check_keys(doc, ("name", "robot", "phases", "goal", "limits", "accuracy", "cost", "solver", "guess"), "task")
     name = doc.get("name", Path(path).stem if path else "task")
     if not isinstance(name, str):
         raise TaskError("name", "must be a string")
+    model, feet, standing = _parse_robot(_table(doc, "robot"), path)
+    masks, knots, uniform = _parse_phases(_table(doc, "phases"), len(feet))
+    goal, equilibrium = _parse_goal(dict(_table(doc, "goal")))
+    limits = _table(doc, "limits")
+    _check_keys(limits, tuple(LIMITS), "limits")
+    kw = {k: LIMITS[k](v, f"limits.{k}") for k, v in limits.items()}
+    task = Task(
+        name=name, robot=model, feet=list(feet), contacts=masks, knots=knots, goal=goal, equilibrium=equilibrium,
+        standing=standing, cost=_parse_cost(_table(doc, "cost")), solver=_parse_solver(_table(doc, "solver")),
+        guess=_parse_guess(_table(doc, "guess")), path=path, uniform_dt=uniform,
+        accuracy=_accuracy(_table(doc, "accuracy")), **kw,
+    )  # fmt: skip
+    if all(getattr(task, k) is not None for k in ("knots", "phase_duration", "flight_duration", "liftoff_force")):
+        check_feasibility(task)  # else once the defaults are known (pdircol.defaults.resolve)
+    return task
 
-    robot = _table(doc, "robot")
+
+def _parse_robot(robot: dict, path: str | None):
+    """``[robot]``: model (example-robot-data name or URDF path, relative to the task file), feet, standing."""
     _check_keys(robot, ("model", "feet", "standing"), "robot")
     model = robot.get("model")
     if not isinstance(model, str) or not model:
@@ -141,19 +198,20 @@ def parse_task(doc: dict, path: str | None = None) -> Task:
         if not isinstance(standing, list):
             raise TaskError("robot.standing", "give the joint angles of the standing configuration (rad)")
         standing = [_num(x, "robot.standing") for x in standing]
+    return model, feet, standing
 
-    phases = _table(doc, "phases")
+
+def _parse_phases(phases: dict, nfeet: int):
+    """``[phases]``: contact masks, knots per phase of the first mesh (or None), uniform steps."""
     _check_keys(phases, ("contacts", "nodes", "uniform_dt"), "phases")
     contacts = phases.get("contacts")
     if not isinstance(contacts, list) or not contacts:
         raise TaskError("phases.contacts", 'give one contact string per phase, e.g. ["1111", "0000", "1111"]')
     masks = []
     for i, c in enumerate(contacts):
-        if not isinstance(c, str) or len(c) != len(feet) or set(c) - {"0", "1"}:
-            raise TaskError(
-                f"phases.contacts[{i}]",
-                f"{c!r} must be {len(feet)} characters of 0/1, one per foot in robot.feet",
-            )
+        if not isinstance(c, str) or len(c) != nfeet or set(c) - {"0", "1"}:
+            raise TaskError(f"phases.contacts[{i}]", f"{c!r} must be {nfeet} characters of 0/1, one per foot in "
+                            "robot.feet")  # fmt: skip
         masks.append(tuple(ch == "1" for ch in c))
     if not any(masks[0]):
         raise TaskError("phases.contacts[0]", "the motion starts standing: the first phase needs a foot on the ground")
@@ -176,12 +234,14 @@ def parse_task(doc: dict, path: str | None = None) -> Task:
         knots = None  # derived from the contact sequence (pdircol.defaults)
     else:
         raise TaskError("phases.nodes", "give the total number of nodes (integer) or one count per phase")
-
     uniform = phases.get("uniform_dt", False)
     if not isinstance(uniform, bool):
         raise TaskError("phases.uniform_dt", "must be true or false")
+    return masks, knots, uniform
 
-    goal_t = dict(_table(doc, "goal"))
+
+def _parse_goal(goal_t: dict):
+    """``[goal]``: base pose bounds (number = equality, ``[lo, hi]``) and ``equilibrium``."""
     _check_keys(goal_t, (*GOAL_KEYS, "equilibrium"), "goal")
     equilibrium = goal_t.pop("equilibrium", False)
     if not isinstance(equilibrium, bool):
@@ -192,51 +252,19 @@ def parse_task(doc: dict, path: str | None = None) -> Task:
             raise TaskError(f"goal.{k}", "must stay within +-80 deg (Euler-angle singularity)")
     if "z" in goal and goal["z"][1] <= 0:
         raise TaskError("goal.z", "the base must stay above the ground (z > 0)")
+    return goal, equilibrium
 
-    limits = _table(doc, "limits")
-    lim_keys = (
-        "torque", "friction", "dt", "swing_dt", "switch_dt", "total_time", "phase_duration", "flight_duration",
-        "guard_tolerance", "penetration_tolerance", "stance_drift", "stance_speed", "liftoff_force", "impulse_bound",
-        "touchdown_speed",
-        "swing_height", "base_velocity",
-    )  # fmt: skip
-    _check_keys(limits, lim_keys, "limits")
-    kw = {}
-    if "torque" in limits:
-        t = limits["torque"]
-        kw["torque"] = (
-            [_num(x, "limits.torque", True) for x in t] if isinstance(t, list) else _num(t, "limits.torque", True)
-        )
-    if "friction" in limits:
-        kw["friction"] = _num(limits["friction"], "limits.friction", True)
-    for k in ("dt", "swing_dt", "switch_dt", "total_time", "phase_duration", "flight_duration"):
-        if k in limits:
-            lo, hi = _interval(limits[k], f"limits.{k}", allow_scalar=False)
-            if lo < 0:
-                raise TaskError(f"limits.{k}", "times must be non-negative")
-            kw[k] = (lo, hi)
-    for k in ("dt", "swing_dt", "switch_dt"):
-        if k in kw and kw[k][0] <= 0:
-            raise TaskError(f"limits.{k}", "the minimum time step must be positive, e.g. [0.005, 0.1]")
-    for k in ("guard_tolerance", "penetration_tolerance", "stance_drift", "stance_speed", "base_velocity"):
-        if k in limits:
-            kw[k] = _num(limits[k], f"limits.{k}", True)
-    for k in ("liftoff_force", "impulse_bound", "touchdown_speed"):
-        if k in limits:
-            kw[k] = _num(limits[k], f"limits.{k}", True)
-    if "swing_height" in limits:
-        kw["swing_height"] = _num(limits["swing_height"], "limits.swing_height")
 
-    accuracy = _accuracy(_table(doc, "accuracy"))
-
-    cost = _table(doc, "cost")
+def _parse_cost(cost: dict) -> dict:
     _check_keys(cost, COST_TERMS, "cost")
     cost = {k: _num(v, f"cost.{k}") for k, v in cost.items()}
     for k, v in cost.items():
         if v < 0:
             raise TaskError(f"cost.{k}", "weights must be >= 0")
+    return cost
 
-    solver = _table(doc, "solver")
+
+def _parse_solver(solver: dict) -> dict:
     _check_keys(solver, ("tol", "max_iter", "hessian_approximation", "ipopt"), "solver")
     if "hessian_approximation" in solver and solver["hessian_approximation"] not in ("limited-memory",):
         raise TaskError(
@@ -249,20 +277,14 @@ def parse_task(doc: dict, path: str | None = None) -> Task:
         _num(solver["tol"], "solver.tol", True)
     if "ipopt" in solver and not isinstance(solver["ipopt"], dict):
         raise TaskError("solver.ipopt", "must be a table of IPOPT options")
+    return dict(solver)
 
-    guess = _table(doc, "guess")
+
+def _parse_guess(guess: dict) -> dict:
     _check_keys(guess, ("dt", "trajectory"), "guess")
     if "dt" in guess:
         _num(guess["dt"], "guess.dt", True)
-
-    task = Task(
-        name=name, robot=model, feet=list(feet), contacts=masks, knots=knots, goal=goal, equilibrium=equilibrium,
-        standing=standing, cost=cost, solver=dict(solver), guess=dict(guess), path=path, uniform_dt=uniform,
-        accuracy=accuracy, **kw,
-    )  # fmt: skip
-    if all(getattr(task, k) is not None for k in ("knots", "phase_duration", "flight_duration", "liftoff_force")):
-        check_feasibility(task)  # else once the defaults are known (pdircol.defaults.resolve)
-    return task
+    return dict(guess)
 
 
 def _accuracy(table: dict) -> Tolerance:
