@@ -157,12 +157,12 @@ def test_visual_meshes_placed_like_pinocchio(sim, hyq):
 
 
 def test_no_meshes_fallback(hyq, tmp_path, monkeypatch):
-    import pdircol.simulation_model as sm
+    import pdircol.meshes
 
     def fail(*args):
         raise OSError("cannot export")
 
-    monkeypatch.setattr(sm, "_mesh_stl", fail)
+    monkeypatch.setattr(pdircol.meshes, "stl_file", fail)
     with pytest.warns(UserWarning, match="not exported"):
         sim = build_sim_model(hyq, cache_dir=tmp_path)
     assert sim.model.nmesh == 0

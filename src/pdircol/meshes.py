@@ -4,7 +4,9 @@ and binary STL."""
 
 from __future__ import annotations
 
+import hashlib
 import os
+import re
 
 import numpy as np
 import pinocchio as pin
@@ -151,3 +153,34 @@ def decimate(vertices: np.ndarray, triangles: np.ndarray, max_tris: int) -> tupl
             np.add.at(merged, inverse, vertices)
             return merged / counts[:, None], tri
         cell *= 1.4
+
+
+def cache_dir(robot_name: str, cache_dir=None) -> str:
+    """Where the exported meshes of a robot are cached (``$XDG_CACHE_HOME/pdircol/mujoco/<robot>``)."""
+    if cache_dir is None:
+        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+        name = os.path.splitext(os.path.basename(robot_name.rstrip("/\\")))[0] or "robot"
+        cache_dir = os.path.join(base, "pdircol", "mujoco", re.sub(r"[^A-Za-z0-9_.-]", "_", name))
+    return os.fspath(cache_dir)
+
+
+def stl_file(obj: pin.GeometryObject, directory: str, max_faces: int) -> str | None:
+    """STL file of the (already scaled) BVH mesh Pinocchio loaded for ``obj``, exported once and cached."""
+    geom = obj.geometry
+    if not is_bvh(geom):
+        return None
+    src = str(getattr(obj, "meshPath", "") or obj.name)
+    scale = np.asarray(getattr(obj, "meshScale", np.ones(3)), dtype=float)
+    key = f"{os.path.abspath(src)}|{scale.tolist()}|{geom.num_vertices}|{geom.num_tris}"
+    stem = re.sub(r"[^A-Za-z0-9_.-]", "_", os.path.splitext(os.path.basename(src))[0])
+    path = os.path.join(directory, f"{stem}_{hashlib.sha1(key.encode()).hexdigest()[:10]}.stl")
+    if os.path.isfile(path) and os.path.getsize(path) >= 84 + 50:  # written atomically: complete if present
+        return path
+    if geom.num_tris == 0:
+        return None
+    vertices, triangles = bvh_triangles(geom)
+    if len(triangles) > max_faces:  # MuJoCo's STL reader refuses larger files
+        vertices, triangles = decimate(vertices, triangles, max_faces)
+    os.makedirs(directory, exist_ok=True)
+    write_stl(path, vertices, triangles)
+    return path

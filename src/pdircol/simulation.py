@@ -85,6 +85,44 @@ def _rot_err_deg(q, q_ref) -> float:
     return float(np.degrees(np.linalg.norm(pin.log3(R_ref.T @ R))))
 
 
+def _estimate(q, v, noise: float, rng):
+    """What a state estimator reports: the base's pose and twist with Gaussian errors (the joints are encoders)."""
+    if noise <= 0:
+        return q, v
+    qm, vm = q.copy(), v.copy()
+    qm[:3] += rng.normal(0, noise, 3)
+    dR = pin.exp3(rng.normal(0, noise, 3))
+    qm[3:7] = pin.Quaternion(pin.Quaternion(q[3:7]).toRotationMatrix() @ dR).coeffs()
+    vm[:6] += rng.normal(0, 10 * noise, 6)
+    return qm, vm
+
+
+class _SlideMeter:
+    """Sliding at the contacts: velocity of each foot's material point at the bottom of its sphere
+    (v_centre + w x (-r e_z)), integrated while the foot is planned in stance and touching. The sphere may roll
+    (its centre, the planner's contact point, then moves without any sliding)."""
+
+    def __init__(self, sim, h: float):
+        self.sim, self.h = sim, h
+        self.geoms = np.array(sim.foot_geoms)
+        self.slide = np.zeros((len(sim.foot_geoms), 2))
+        self.touching = np.zeros(len(sim.foot_geoms), dtype=bool)
+        self._vel6 = np.zeros(6)
+
+    def update(self, data, planned_contact) -> None:
+        pair = np.concatenate([data.contact.geom1[: data.ncon], data.contact.geom2[: data.ncon]])
+        self.touching[:] = np.isin(self.geoms, pair)
+        vel6 = self._vel6
+        for j, gid in enumerate(self.sim.foot_geoms):
+            if self.touching[j] and planned_contact[j]:
+                mujoco.mj_objectVelocity(self.sim.model, data, mujoco.mjtObj.mjOBJ_GEOM, gid, vel6, 0)
+                rad = self.sim.foot_radius[j]  # w x (0, 0, -r) = (-r w_y, r w_x, 0)
+                self.slide[j, 0] += self.h * (vel6[3] - rad * vel6[1])
+                self.slide[j, 1] += self.h * (vel6[4] + rad * vel6[0])
+            else:
+                self.slide[j] = 0.0
+
+
 def simulate(robot: Robot, ref: PlanReference, opts: TrackOptions, progress: bool = True):
     """Run the plan in MuJoCo; returns ``(TrackLog, metrics dict)``. The actuators saturate at
     ``robot.tau_limit`` (the simulator model's control range, :meth:`SimModel.saturate`)."""
@@ -105,28 +143,16 @@ def simulate(robot: Robot, ref: PlanReference, opts: TrackOptions, progress: boo
         push_window = (t_push, t_push + push.duration_ms / 1000.0)
     rows = {k: [] for k in ("t", "q", "v", "q_ref", "tau_ff", "tau_fb", "tau_pd", "tau", "feet", "pc", "sc",
                             "slide")}  # fmt: skip
-    slide = np.zeros((robot.nfeet, 2))
-    touching = np.zeros(robot.nfeet, dtype=bool)
-    contact = ref.at(0.0)[3]
-    vel6 = np.zeros(6)
-    h = 1.0 / PD_RATE_HZ
+    meter = _SlideMeter(sim, 1.0 / PD_RATE_HZ)
     u = phi = np.zeros(robot.nu)
     z_stand = robot.q_stand[2]
     fell = False
-    foot_geom_ids = np.array(sim.foot_geoms)
     wall0 = time.perf_counter()
     next_report = 0.0
     for step in range(n_steps):
         t = step / PD_RATE_HZ
         q, v = sim.get_state(data)
-        if opts.noise > 0:  # a state estimator's error on the base (the joints are encoders)
-            qm, vm = q.copy(), v.copy()
-            qm[:3] += rng.normal(0, opts.noise, 3)
-            dR = pin.exp3(rng.normal(0, opts.noise, 3))
-            qm[3:7] = pin.Quaternion(pin.Quaternion(q[3:7]).toRotationMatrix() @ dR).coeffs()
-            vm[:6] += rng.normal(0, 10 * opts.noise, 6)
-        else:
-            qm, vm = q, v
+        qm, vm = _estimate(q, v, opts.noise, rng)
         ref_t = ref.at(t)
         if step % every == 0:
             u, phi = ctrl.high_rate(t, qm, vm, ref_t)
@@ -136,23 +162,11 @@ def simulate(robot: Robot, ref: PlanReference, opts: TrackOptions, progress: boo
         data.xfrc_applied[:] = 0.0
         if push is not None and push_window[0] <= t < push_window[1]:
             data.xfrc_applied[root, AXES[push.axis]] = push.force
-        # Sliding at the contact: velocity of the foot's material point at the bottom of the sphere
-        # (v_centre + w x (-r e_z)), integrated while the foot is planned in stance and touching. The sphere
-        # may roll (its centre, the planner's contact point, then moves without any sliding).
-        pair = np.concatenate([data.contact.geom1[: data.ncon], data.contact.geom2[: data.ncon]])
-        touching[:] = np.isin(foot_geom_ids, pair)
         contact = ref_t[3]
-        for j, gid in enumerate(sim.foot_geoms):
-            if touching[j] and contact[j]:
-                mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_GEOM, gid, vel6, 0)
-                rad = sim.foot_radius[j]  # w x (0, 0, -r) = (-r w_y, r w_x, 0)
-                slide[j, 0] += h * (vel6[3] - rad * vel6[1])
-                slide[j, 1] += h * (vel6[4] + rad * vel6[0])
-            else:
-                slide[j] = 0.0
+        meter.update(data, contact)
         if step % every == 0:
             q_ref = ref_t[0]
-            rows["slide"].append(slide.copy())
+            rows["slide"].append(meter.slide.copy())
             rows["t"].append(t)
             rows["q"].append(q)
             rows["v"].append(v)
@@ -163,7 +177,7 @@ def simulate(robot: Robot, ref: PlanReference, opts: TrackOptions, progress: boo
             rows["tau"].append(tau)
             rows["feet"].append(robot.foot_positions(q))
             rows["pc"].append(contact)
-            rows["sc"].append(touching.copy())
+            rows["sc"].append(meter.touching.copy())
             if q[2] < 0.5 * z_stand or _tilt_deg(q) > 45.0:
                 fell = True
         mujoco.mj_step(model, data)

@@ -28,7 +28,6 @@ linear velocity is in the world frame, its angular velocity in the body frame. H
 
 from __future__ import annotations
 
-import hashlib
 import os
 import re
 import warnings
@@ -149,40 +148,6 @@ class SimModel:
 
 
 # --------------------------------------------------------------------------------------------------------
-# mesh export
-
-
-def _cache_dir(robot: Robot, cache_dir) -> str:
-    if cache_dir is None:
-        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-        name = os.path.splitext(os.path.basename(robot.name.rstrip("/\\")))[0] or "robot"
-        cache_dir = os.path.join(base, "pdircol", "mujoco", re.sub(r"[^A-Za-z0-9_.-]", "_", name))
-    return os.fspath(cache_dir)
-
-
-def _mesh_stl(obj: pin.GeometryObject, directory: str) -> str | None:
-    """STL file of the (already scaled) BVH mesh Pinocchio loaded for ``obj``, exported once and cached."""
-    geom = obj.geometry
-    if not meshes.is_bvh(geom):
-        return None
-    src = str(getattr(obj, "meshPath", "") or obj.name)
-    scale = np.asarray(getattr(obj, "meshScale", np.ones(3)), dtype=float)
-    key = f"{os.path.abspath(src)}|{scale.tolist()}|{geom.num_vertices}|{geom.num_tris}"
-    stem = re.sub(r"[^A-Za-z0-9_.-]", "_", os.path.splitext(os.path.basename(src))[0])
-    path = os.path.join(directory, f"{stem}_{hashlib.sha1(key.encode()).hexdigest()[:10]}.stl")
-    if os.path.isfile(path) and os.path.getsize(path) >= 84 + 50:  # written atomically: complete if present
-        return path
-    if geom.num_tris == 0:
-        return None
-    vertices, triangles = meshes.bvh_triangles(geom)
-    if len(triangles) > _MAX_STL_FACES:
-        vertices, triangles = meshes.decimate(vertices, triangles, _MAX_STL_FACES)
-    os.makedirs(directory, exist_ok=True)
-    meshes.write_stl(path, vertices, triangles)
-    return path
-
-
-# --------------------------------------------------------------------------------------------------------
 # model construction
 
 
@@ -257,7 +222,7 @@ def _foot_spheres(robot: Robot) -> list[tuple[int, pin.SE3, float]]:
 
 def _add_visuals(spec: mujoco.MjSpec, bodies: dict, robot: Robot, directory: str) -> int:
     """Non-colliding visual geoms (group 2) from ``robot.visual_model``; returns the number of meshes."""
-    meshes: dict[str, str] = {}  # STL path -> mesh asset name (one asset per file)
+    assets: dict[str, str] = {}  # STL path -> mesh asset name (one asset per file)
     skipped = []
     for obj in robot.visual_model.geometryObjects:
         body = bodies.get(obj.parentJoint)
@@ -287,21 +252,21 @@ def _add_visuals(spec: mujoco.MjSpec, bodies: dict, robot: Robot, directory: str
             body.add_geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[g.radius, g.halfLength, 0], **kw)
         else:
             try:
-                path = _mesh_stl(obj, directory)
+                path = meshes.stl_file(obj, directory, _MAX_STL_FACES)
             except Exception as exc:  # any export failure only costs the visual
                 skipped.append(f"{obj.name} ({exc})")
                 continue
             if path is None:
                 skipped.append(obj.name)
                 continue
-            mesh_name = meshes.get(path)
+            mesh_name = assets.get(path)
             if mesh_name is None:
-                mesh_name = meshes[path] = os.path.splitext(os.path.basename(path))[0]
+                mesh_name = assets[path] = os.path.splitext(os.path.basename(path))[0]
                 spec.add_mesh(name=mesh_name, file=path)
             body.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=mesh_name, **kw)
     if skipped:
         warnings.warn(f"visual geometry not exported to MuJoCo: {', '.join(skipped)}", stacklevel=3)
-    return len(meshes)
+    return len(assets)
 
 
 def _build_spec(robot, friction, timestep, mass_scale, solref, directory, visuals: bool):
@@ -318,6 +283,46 @@ def _build_spec(robot, friction, timestep, mass_scale, solref, directory, visual
     c.boundmass = 0.0
     c.boundinertia = 0.0
 
+    bodies = _bodies_with_pinocchio_inertias(spec, robot, mass_scale)
+    _add_actuators(spec, robot)
+    # Foot contact spheres: the only robot geoms that collide (with the floor only).
+    contact = dict(
+        condim=3,
+        friction=np.array([friction, 0.005, 0.0001]),
+        solref=np.asarray(solref, dtype=float),
+        solimp=np.asarray(_SOLIMP, dtype=float),
+        mass=0.0,
+        density=0.0,
+    )
+    spheres = _foot_spheres(robot)
+    for name, (jid, placement, radius) in zip(robot.feet, spheres, strict=True):
+        pos, quat = _se3_pos_quat(placement)
+        bodies[jid].add_geom(name=f"{name}_contact", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[radius, 0, 0], pos=pos,
+                             quat=quat, contype=1, conaffinity=0, group=0, rgba=np.array([0.1, 0.1, 0.1, 1.0]),
+                             **contact)  # fmt: skip
+    # Floor: the planner's ground is z = 0 for the foot frames at q_stand. The sphere touches the ground with
+    # its lowest point, so the plane is put through the lowest points of the foot spheres at q_stand, i.e.
+    # z = -radius for HyQ (sphere centres = foot frames at z = 0).
+    pdata = robot.model.createData()
+    pin.forwardKinematics(robot.model, pdata, robot.q_stand)
+    floor_z = float(np.mean([(pdata.oMi[jid] * placement).translation[2] - r for jid, placement, r in spheres]))
+    _add_floor(spec, floor_z, contact)
+    nmesh = _add_visuals(spec, bodies, robot, directory) if visuals and robot.visual_model is not None else 0
+    opt = spec.option
+    opt.timestep = timestep
+    opt.gravity = np.asarray(robot.model.gravity.linear, dtype=float)
+    opt.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    # implicitfast: as cheap as Euler (one factorization per step, 4x cheaper than RK4) and stable with
+    # velocity-dependent forces (damping, PD/velocity actuators a controller may add); RK4 gains nothing for
+    # the contact constraints, which are solved the same way at each stage.
+    opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    return spec, spheres, floor_z, nmesh
+
+
+def _bodies_with_pinocchio_inertias(spec, robot: Robot, mass_scale: float) -> dict:
+    """Pinocchio joint index -> the MuJoCo body that carries it; every body gets exactly Pinocchio's inertia
+    (already merged over fixed links; welded bodies massless), joints lose what Pinocchio does not model, and
+    the root gets a free joint."""
     model = robot.model
     root = spec.worldbody.first_body()
     if root is None:
@@ -345,8 +350,11 @@ def _build_spec(robot, friction, timestep, mass_scale, solref, directory, visual
         joint.frictionloss = 0.0
         joint.armature = 0.0
     root.add_freejoint(name="root_joint")
+    return bodies
 
-    # Torque actuators, in Pinocchio's joint order.
+
+def _add_actuators(spec, robot: Robot) -> None:
+    """Torque actuators, in Pinocchio's joint order, saturating at ``robot.tau_limit``."""
     for k, jname in enumerate(robot.joint_names):
         act = spec.add_actuator(name=f"{jname}_motor", target=jname, trntype=mujoco.mjtTrn.mjTRN_JOINT)
         act.set_to_motor()
@@ -354,37 +362,9 @@ def _build_spec(robot, friction, timestep, mass_scale, solref, directory, visual
         act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
         act.ctrlrange = np.array([-robot.tau_limit[k], robot.tau_limit[k]])
 
-    # Foot contact spheres: the only robot geoms that collide (with the floor only).
-    contact = dict(
-        condim=3,
-        friction=np.array([friction, 0.005, 0.0001]),
-        solref=np.asarray(solref, dtype=float),
-        solimp=np.asarray(_SOLIMP, dtype=float),
-        mass=0.0,
-        density=0.0,
-    )
-    spheres = _foot_spheres(robot)
-    for name, (jid, placement, radius) in zip(robot.feet, spheres, strict=True):
-        pos, quat = _se3_pos_quat(placement)
-        bodies[jid].add_geom(
-            name=f"{name}_contact",
-            type=mujoco.mjtGeom.mjGEOM_SPHERE,
-            size=[radius, 0, 0],
-            pos=pos,
-            quat=quat,
-            contype=1,
-            conaffinity=0,
-            group=0,
-            rgba=np.array([0.1, 0.1, 0.1, 1.0]),
-            **contact,
-        )
-    # Floor: the planner's ground is z = 0 for the foot frames at q_stand. The sphere touches the ground with
-    # its lowest point, so the plane is put through the lowest points of the foot spheres at q_stand, i.e.
-    # z = -radius for HyQ (sphere centres = foot frames at z = 0).
-    pdata = model.createData()
-    pin.forwardKinematics(model, pdata, robot.q_stand)
-    bottoms = [(pdata.oMi[jid] * placement).translation[2] - r for jid, placement, r in spheres]
-    floor_z = float(np.mean(bottoms))
+
+def _add_floor(spec, floor_z: float, contact: dict) -> None:
+    """The ground plane at ``floor_z`` with the feet's contact parameters, and the looks (checker, sky, sun)."""
     # Looks only (rendering): a checker floor, a light sky, a sun.
     tex, builtin = mujoco.mjtTexture, mujoco.mjtBuiltin
     spec.add_texture(name="floor_grid", type=tex.mjTEXTURE_2D, builtin=builtin.mjBUILTIN_CHECKER,
@@ -408,18 +388,6 @@ def _build_spec(robot, friction, timestep, mass_scale, solref, directory, visual
         **contact,
     )
 
-    nmesh = _add_visuals(spec, bodies, robot, directory) if visuals and robot.visual_model is not None else 0
-
-    opt = spec.option
-    opt.timestep = timestep
-    opt.gravity = np.asarray(model.gravity.linear, dtype=float)
-    opt.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
-    # implicitfast: as cheap as Euler (one factorization per step, 4x cheaper than RK4) and stable with
-    # velocity-dependent forces (damping, PD/velocity actuators a controller may add); RK4 gains nothing for
-    # the contact constraints, which are solved the same way at each stage.
-    opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    return spec, spheres, floor_z, nmesh
-
 
 def build_sim_model(
     robot: Robot,
@@ -435,7 +403,7 @@ def build_sim_model(
     ``mass_scale`` multiplies every body mass and inertia (model-mismatch experiments). Visual meshes are
     exported to STL in ``cache_dir`` (default ``~/.cache/pdircol/mujoco/<robot-name>/``) the first time.
     """
-    directory = _cache_dir(robot, cache_dir)
+    directory = meshes.cache_dir(robot.name, cache_dir)
     try:
         spec, spheres, floor_z, _ = _build_spec(robot, friction, timestep, mass_scale, solref, directory, True)
         mj_model = spec.compile()
