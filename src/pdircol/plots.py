@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pinocchio as pin
 
@@ -125,22 +127,44 @@ def _finish(fig, ax_list, t, contact, path, title):
     plt.close(fig)
 
 
+@dataclass
+class _PlanFigures:
+    """What every plan figure reads: the 250 Hz samples of ``trajectory.npz`` and where the figures go."""
+
+    plt: object
+    z: object  # the npz
+    robot: object
+    t: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    tau: np.ndarray
+    contact: np.ndarray
+    forces: np.ndarray
+    feet: list
+    outd: object
+    name: str
+    mu: float
+    track_log: dict | None
+
+
 def plot_plan(run_dir, robot, mu: float = friction.DEFAULT_FRICTION, track_log=None) -> list:
     """All plan figures into ``run_dir/plots``; returns the paths."""
     from pathlib import Path
 
-    plt = _mpl()
     d = Path(run_dir)
     z = np.load(d / "trajectory.npz")
     t, q, v, a, tau, contact = _dense(z)
-    forces = z["forces_dense"]
-    feet = list(robot.feet)
     outd = d / "plots"
     outd.mkdir(exist_ok=True)
-    name = d.name
-    paths = []
+    fig_data = _PlanFigures(_mpl(), z, robot, t, q, v, tau, contact, z["forces_dense"], list(robot.feet), outd,
+                            d.name, mu, track_log)  # fmt: skip
+    figures = (_plot_forces, _plot_base, _plot_feet, _plot_torques, _plot_constraints, _plot_friction)
+    return [draw(fig_data) for draw in figures]
 
-    # ground reaction forces (Fig. 3)
+
+def _plot_forces(fd: _PlanFigures):
+    """Ground reaction forces (paper Fig. 3)."""
+    plt, t, contact, forces, feet, outd, name = fd.plt, fd.t, fd.contact, fd.forces, fd.feet, fd.outd, fd.name
     fig, axes = plt.subplots(len(feet), 1, figsize=(10, 2.1 * len(feet)), sharex=True, constrained_layout=True)
     for j, ax in enumerate(np.atleast_1d(axes)):
         for c, lab in enumerate("xyz"):
@@ -148,10 +172,14 @@ def plot_plan(run_dir, robot, mu: float = friction.DEFAULT_FRICTION, track_log=N
         ax.set_ylabel(f"{feet[j]} [N]")
         ax.legend(ncol=3, fontsize=8, loc="upper right")
     np.atleast_1d(axes)[-1].set_xlabel("time [s]")
-    paths.append(outd / "forces.png")
-    _finish(fig, np.atleast_1d(axes), t, contact, paths[-1], f"{name}: ground reaction forces (world frame)")
+    path = outd / "forces.png"
+    _finish(fig, np.atleast_1d(axes), t, contact, path, f"{name}: ground reaction forces (world frame)")
+    return path
 
-    # base position and orientation (Fig. 4), planned vs tracked
+
+def _plot_base(fd: _PlanFigures):
+    """Base position and orientation (Fig. 4), planned vs tracked."""
+    plt, t, q, contact, outd, name, track_log = fd.plt, fd.t, fd.q, fd.contact, fd.outd, fd.name, fd.track_log
     fig, axes = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True, constrained_layout=True)
     rpy = _rpy_deg(q)
     for i, lab in enumerate("xyz"):
@@ -169,11 +197,16 @@ def plot_plan(run_dir, robot, mu: float = friction.DEFAULT_FRICTION, track_log=N
     axes[1].set_xlabel("time [s]")
     for ax in axes:
         ax.legend(ncol=3, fontsize=8)
-    paths.append(outd / "base.png")
-    _finish(fig, axes, t, contact, paths[-1], f"{name}: base pose" + (" (plan solid, tracked dashed)"
+    path = outd / "base.png"
+    _finish(fig, axes, t, contact, path, f"{name}: base pose" + (" (plan solid, tracked dashed)"
                                                                         if track_log is not None else ""))
+    return path
 
-    # feet positions (Fig. 5)
+
+def _plot_feet(fd: _PlanFigures):
+    """Foot positions (Fig. 5)."""
+    plt, robot, t, q, contact, feet, outd = fd.plt, fd.robot, fd.t, fd.q, fd.contact, fd.feet, fd.outd
+    name = fd.name
     P = np.array([robot.foot_positions(qq) for qq in q])
     fig, axes = plt.subplots(3, 1, figsize=(10, 7), sharex=True, constrained_layout=True)
     for c, lab in enumerate("xyz"):
@@ -182,10 +215,14 @@ def plot_plan(run_dir, robot, mu: float = friction.DEFAULT_FRICTION, track_log=N
         axes[c].set_ylabel(f"foot {lab} [m]")
     axes[0].legend(ncol=len(feet), fontsize=8)
     axes[-1].set_xlabel("time [s]")
-    paths.append(outd / "feet.png")
-    _finish(fig, axes, t, contact, paths[-1], f"{name}: foot positions (contact frames)")
+    path = outd / "feet.png"
+    _finish(fig, axes, t, contact, path, f"{name}: foot positions (contact frames)")
+    return path
 
-    # joint torques with limits
+
+def _plot_torques(fd: _PlanFigures):
+    """Joint torques with their limits."""
+    plt, robot, t, tau, contact, outd, name = fd.plt, fd.robot, fd.t, fd.tau, fd.contact, fd.outd, fd.name
     names = robot.joint_names
     groups = _legs(robot)
     fig, axes = plt.subplots(len(groups), 1, figsize=(10, 2.1 * len(groups)), sharex=True, constrained_layout=True)
@@ -197,10 +234,15 @@ def plot_plan(run_dir, robot, mu: float = friction.DEFAULT_FRICTION, track_log=N
         ax.set_ylabel(f"{leg} [Nm]")
         ax.legend(ncol=len(idx), fontsize=8, loc="upper right")
     np.atleast_1d(axes)[-1].set_xlabel("time [s]")
-    paths.append(outd / "torques.png")
-    _finish(fig, np.atleast_1d(axes), t, contact, paths[-1], f"{name}: joint torques (dotted: limits)")
+    path = outd / "torques.png"
+    _finish(fig, np.atleast_1d(axes), t, contact, path, f"{name}: joint torques (dotted: limits)")
+    return path
 
-    # eta (Fig. 7) and stance-foot speed (Fig. 8)
+
+def _plot_constraints(fd: _PlanFigures):
+    """eta (Fig. 7) and the stance-foot speed (Fig. 8)."""
+    plt, robot, t, q, v, contact, feet = fd.plt, fd.robot, fd.t, fd.q, fd.v, fd.contact, fd.feet
+    outd, name, z = fd.outd, fd.name, fd.z
     eta = _eta_dense(robot, z)
     vel = np.array([robot.foot_velocities(qq, vv) for qq, vv in zip(q, v, strict=True)])
     speed = np.linalg.norm(vel, axis=2)
@@ -214,11 +256,16 @@ def plot_plan(run_dir, robot, mu: float = friction.DEFAULT_FRICTION, track_log=N
     axes[1].set_ylabel("stance-foot speed [mm/s]")
     axes[1].set_xlabel("time [s]")
     axes[1].legend(ncol=len(feet), fontsize=8)
-    paths.append(outd / "constraints.png")
-    _finish(fig, axes, t, contact, paths[-1], f"{name}: acceleration-constraint violation (Fig. 7) and stance-foot "
+    path = outd / "constraints.png"
+    _finish(fig, axes, t, contact, path, f"{name}: acceleration-constraint violation (Fig. 7) and stance-foot "
                                               "speed (Fig. 8)")  # fmt: skip
+    return path
 
-    # friction-cone usage
+
+def _plot_friction(fd: _PlanFigures):
+    """Friction-cone usage of the stance feet."""
+    plt, t, contact, forces, feet, outd, name = fd.plt, fd.t, fd.contact, fd.forces, fd.feet, fd.outd, fd.name
+    mu = fd.mu
     fig, ax = plt.subplots(1, 1, figsize=(10, 3.5), constrained_layout=True)
     for j, f in enumerate(feet):
         use = np.where(contact[:, j], friction.usage(forces[:, j], mu), np.nan)
@@ -226,9 +273,9 @@ def plot_plan(run_dir, robot, mu: float = friction.DEFAULT_FRICTION, track_log=N
     ax.axhline(1.0, color="r", ls="--", lw=1, label="cone boundary")
     ax.set(xlabel="time [s]", ylabel=f"|f_xy| / (mu f_z), mu = {mu:g}", ylim=(0, 1.1))
     ax.legend(ncol=len(feet) + 1, fontsize=8)
-    paths.append(outd / "friction.png")
-    _finish(fig, [ax], t, contact, paths[-1], f"{name}: friction-cone usage of the stance feet")
-    return paths
+    path = outd / "friction.png"
+    _finish(fig, [ax], t, contact, path, f"{name}: friction-cone usage of the stance feet")
+    return path
 
 
 def write_plots(run_dir) -> list:
