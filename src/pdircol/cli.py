@@ -19,6 +19,8 @@ written), 2 bad input (malformed task file, unknown robot or foot frame, inconsi
 
 
 def _parser() -> argparse.ArgumentParser:
+    """The command line (85 lines: a flat list of argparse declarations, one per option; splitting it would only
+    scatter the table ``pdircol --help`` prints)."""
     p = argparse.ArgumentParser(
         prog="pdircol",
         description="Hybrid direct collocation in the constraint-consistent subspace for legged robots "

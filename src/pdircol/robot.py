@@ -181,6 +181,53 @@ def load_robot(
     ``standing`` overrides the joint part of the standing configuration (model's joint order).
     ``torque_limit`` overrides the model's effort limits (one number or one per joint).
     """
+    model, collision_model, visual_model, urdf_path, q_ref = _load_model(spec)
+    foot_ids = _foot_frames(model, feet, spec)
+    nu = model.nv - 6
+    if q_ref is None:
+        q_ref = pin.neutral(model)
+    q_stand = q_ref.copy()
+    if standing is not None:
+        standing = np.asarray(standing, dtype=float)
+        if standing.shape != (nu,):
+            raise TaskError("robot.standing", f"needs {nu} joint angles (model order), got {standing.size}")
+        q_stand[7:] = standing
+    q_stand = _level(model, foot_ids, q_stand)
+    tau_limit = None
+    if torque_limit is not None:
+        tau_limit = np.broadcast_to(np.asarray(torque_limit, dtype=float), (nu,)).copy()
+        if np.any(~np.isfinite(tau_limit)) or np.any(tau_limit <= 0):
+            raise TaskError("limits.torque", "torque limits must be finite and positive")
+    q_lower = np.array(model.lowerPositionLimit[7:], dtype=float)
+    q_upper = np.array(model.upperPositionLimit[7:], dtype=float)
+    bad = ~(np.isfinite(q_lower) & np.isfinite(q_upper) & (q_lower < q_upper))
+    q_lower[bad], q_upper[bad] = -np.pi, np.pi
+    v_limit = np.array(model.velocityLimit[6:], dtype=float)
+    v_limit[~np.isfinite(v_limit) | (v_limit <= 0)] = 100.0
+    robot = Robot(
+        name=spec,
+        model=model,
+        feet=list(feet),
+        foot_ids=foot_ids,
+        q_stand=q_stand,
+        tau_limit=np.array(model.effortLimit[6:], dtype=float) if tau_limit is None else tau_limit,
+        q_lower=q_lower,
+        q_upper=q_upper,
+        v_limit=v_limit,
+        urdf_path=urdf_path,
+        collision_model=collision_model,
+        visual_model=visual_model,
+    )
+    if standing is None:
+        _assume_standing(robot)
+    if tau_limit is None:
+        _assume_torque_limits(robot)
+    return robot
+
+
+def _load_model(spec: str):
+    """Pinocchio model (free-flyer base), collision and visual models, URDF path and the reference posture (if the
+    model comes with one) of an example-robot-data name or a URDF path."""
     collision_model = visual_model = None
     urdf_path = None
     q_ref = None
@@ -215,7 +262,10 @@ def load_robot(
         raise TaskError(
             "robot.model", f"'{spec}' has multi-DoF joints besides the base; only 1-DoF joints are supported"
         )
+    return model, collision_model, visual_model, urdf_path, q_ref
 
+
+def _foot_frames(model, feet: list[str], spec: str) -> list[int]:
     foot_ids = []
     for i, name in enumerate(feet):
         if not model.existFrame(name):
@@ -226,49 +276,7 @@ def load_robot(
         foot_ids.append(model.getFrameId(name))
     if len(set(feet)) != len(feet):
         raise TaskError("robot.feet", "a foot frame is listed twice")
-
-    nu = model.nv - 6
-    if q_ref is None:
-        q_ref = pin.neutral(model)
-    q_stand = q_ref.copy()
-    if standing is not None:
-        standing = np.asarray(standing, dtype=float)
-        if standing.shape != (nu,):
-            raise TaskError("robot.standing", f"needs {nu} joint angles (model order), got {standing.size}")
-        q_stand[7:] = standing
-    q_stand = _level(model, foot_ids, q_stand)
-
-    tau_limit = None
-    if torque_limit is not None:
-        tau_limit = np.broadcast_to(np.asarray(torque_limit, dtype=float), (nu,)).copy()
-        if np.any(~np.isfinite(tau_limit)) or np.any(tau_limit <= 0):
-            raise TaskError("limits.torque", "torque limits must be finite and positive")
-    q_lower = np.array(model.lowerPositionLimit[7:], dtype=float)
-    q_upper = np.array(model.upperPositionLimit[7:], dtype=float)
-    bad = ~(np.isfinite(q_lower) & np.isfinite(q_upper) & (q_lower < q_upper))
-    q_lower[bad], q_upper[bad] = -np.pi, np.pi
-    v_limit = np.array(model.velocityLimit[6:], dtype=float)
-    v_limit[~np.isfinite(v_limit) | (v_limit <= 0)] = 100.0
-
-    robot = Robot(
-        name=spec,
-        model=model,
-        feet=list(feet),
-        foot_ids=foot_ids,
-        q_stand=q_stand,
-        tau_limit=np.array(model.effortLimit[6:], dtype=float) if tau_limit is None else tau_limit,
-        q_lower=q_lower,
-        q_upper=q_upper,
-        v_limit=v_limit,
-        urdf_path=urdf_path,
-        collision_model=collision_model,
-        visual_model=visual_model,
-    )
-    if standing is None:
-        _assume_standing(robot)
-    if tau_limit is None:
-        _assume_torque_limits(robot)
-    return robot
+    return foot_ids
 
 
 def _level(model, foot_ids, q: np.ndarray) -> np.ndarray:
