@@ -8,6 +8,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from pdircol import rundir
 from pdircol.controller import Gains, PlanReference, WholeBodyController, base_error
 from pdircol.projected import constraint_jacobian, mass_matrix, projector, selection_matrix
 from pdircol.simulation import Push, TrackOptions, simulate
@@ -101,7 +102,7 @@ def test_shipped_jump_tracks_in_mujoco(jump_plan, hyq):
     """The planner's jump, executed in MuJoCo: no fall, final base error <= 3 cm / 3 deg, slip <= 1 cm; with
     a 10% heavier robot and less grip the feedback still beats the feed-forward + PD baseline."""
     _, out = jump_plan
-    ref = PlanReference.from_npz(out / "trajectory.npz")
+    ref = PlanReference.from_plan_file(rundir.read_plan(out))
     _, m = simulate(hyq, ref, TrackOptions(), progress=False)
     assert not m["fell"]
     assert m["base_pos_err_final_m"] <= 0.03 and m["base_rot_err_final_deg"] <= 3.0

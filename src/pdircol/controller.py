@@ -67,9 +67,10 @@ class PlanReference:
         self.contact = np.asarray(contact, dtype=bool)
 
     @classmethod
-    def from_npz(cls, path) -> PlanReference:
-        z = np.load(path)
-        return cls(z["t_dense"], z["q_dense"], z["v_dense"], z["tau_dense"], z["contact_dense"])
+    def from_plan_file(cls, plan) -> PlanReference:
+        """From a :class:`pdircol.rundir.PlanFile` (``rundir.read_plan(DIR)``)."""
+        z = plan.dense
+        return cls(z["t"], z["q"], z["v"], z["tau"], z["contact"])
 
     @property
     def duration(self) -> float:

@@ -26,9 +26,10 @@ from .defaults import limits_used, resolve
 from .mesh import Mesh, refine
 from .ocp.transcription import Transcription
 from .robot import Robot, load_robot
+from .rundir import REPORT, read_plan, write_json
 from .solver import SolveResult, solve
 from .task import Task
-from .trajectory import Trajectory, write_json
+from .trajectory import Trajectory
 
 # Start near the solution: a small barrier parameter, the start kept (almost) where it is, and bound multipliers
 # mu / slack instead of 1 (which would need large constraint multipliers to balance). Measured on jump_forward
@@ -85,7 +86,7 @@ class Plan:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         self.trajectory.save(out, self.dense, robot_spec=self.task.robot, mesh=self.mesh)
-        write_json(out / "report.json", self.report)
+        write_json(out / REPORT, self.report)
         return out
 
 
@@ -127,9 +128,12 @@ def start_from(task: Task, robot: Robot, start) -> tuple[Mesh | None, np.ndarray
              "phase": start.trajectory.phase}  # fmt: skip
         path, files = "the given plan", ()
     else:
-        path = start
-        z = np.load(path)
-        files = z.files
+        f = read_plan(start)
+        path = f.path
+        z = dict(f.knots)
+        if f.mesh_dt is not None:
+            z["mesh_dt_lo"], z["mesh_dt_hi"] = f.mesh_dt
+        files = tuple(z)
     t_old, q_old, v_old, tau_old, ph_old = z["t"], z["q"], z["v"], z["tau"], np.asarray(z["phase"]).astype(int)
     if q_old.shape[1] != robot.nq:
         raise ValueError(f"warm start {path} is for a robot with nq={q_old.shape[1]}, not {robot.nq}")

@@ -94,15 +94,11 @@ def _two_legs(robot):
 
 
 # plan figures (pdircol plot) ---------------------------------------------------------------------------------
-def _dense(z):
-    return z["t_dense"], z["q_dense"], z["v_dense"], z["a_dense"], z["tau_dense"], z["contact_dense"]
-
-
-def _eta_dense(robot, z) -> np.ndarray:
+def _eta_dense(robot, dense: dict) -> np.ndarray:
     """|Jc qdd + Jdot_c qd| of the planned stance feet along the 250 Hz samples (paper Fig. 7)."""
     from .projected import constraint_drift, constraint_jacobian
 
-    t, q, v, a, _, contact = _dense(z)
+    t, q, v, a, contact = dense["t"], dense["q"], dense["v"], dense["a"], dense["contact"]
     out = np.zeros(len(t))
     for i in range(len(t)):
         if contact[i].any():
@@ -132,7 +128,7 @@ class _PlanFigures:
     """What every plan figure reads: the 250 Hz samples of ``trajectory.npz`` and where the figures go."""
 
     plt: object
-    z: object  # the npz
+    z: object  # the rundir.PlanFile
     robot: object
     t: np.ndarray
     q: np.ndarray
@@ -147,16 +143,14 @@ class _PlanFigures:
     track_log: dict | None
 
 
-def plot_plan(run_dir, robot, mu: float = friction.DEFAULT_FRICTION, track_log=None) -> list:
-    """All plan figures into ``run_dir/plots``; returns the paths."""
-    from pathlib import Path
-
-    d = Path(run_dir)
-    z = np.load(d / "trajectory.npz")
-    t, q, v, a, tau, contact = _dense(z)
+def plot_plan(plan, robot, mu: float = friction.DEFAULT_FRICTION, track_log=None) -> list:
+    """All plan figures of a :class:`pdircol.rundir.PlanFile` into ``DIR/plots``; returns the paths."""
+    d = plan.directory
+    z = plan.dense
+    t, q, v, tau, contact = z["t"], z["q"], z["v"], z["tau"], z["contact"].astype(bool)
     outd = d / "plots"
     outd.mkdir(exist_ok=True)
-    fig_data = _PlanFigures(_mpl(), z, robot, t, q, v, tau, contact, z["forces_dense"], list(robot.feet), outd,
+    fig_data = _PlanFigures(_mpl(), plan, robot, t, q, v, tau, contact, z["forces"], list(robot.feet), outd,
                             d.name, mu, track_log)  # fmt: skip
     figures = (_plot_forces, _plot_base, _plot_feet, _plot_torques, _plot_constraints, _plot_friction)
     return [draw(fig_data) for draw in figures]
@@ -243,7 +237,7 @@ def _plot_constraints(fd: _PlanFigures):
     """eta (Fig. 7) and the stance-foot speed (Fig. 8)."""
     plt, robot, t, q, v, contact, feet = fd.plt, fd.robot, fd.t, fd.q, fd.v, fd.contact, fd.feet
     outd, name, z = fd.outd, fd.name, fd.z
-    eta = _eta_dense(robot, z)
+    eta = _eta_dense(robot, z.dense)
     vel = np.array([robot.foot_velocities(qq, vv) for qq, vv in zip(q, v, strict=True)])
     speed = np.linalg.norm(vel, axis=2)
     fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True, constrained_layout=True)
@@ -280,15 +274,11 @@ def _plot_friction(fd: _PlanFigures):
 
 def write_plots(run_dir) -> list:
     """``pdircol plot DIR``: the plan figures, with the MuJoCo track when ``DIR/track.npz`` exists."""
-    import json
+    from . import rundir
 
-    from .trajectory import plan_file, robot_of_plan
-
-    npz = plan_file(run_dir)
-    d = npz.parent
-    robot = robot_of_plan(npz)
-    mu = friction.DEFAULT_FRICTION  # for plans written before report.json recorded it
-    if (d / "report.json").is_file():
-        mu = json.loads((d / "report.json").read_text()).get("friction", mu)
-    log = np.load(d / "track.npz") if (d / "track.npz").is_file() else None
-    return plot_plan(d, robot, mu=mu, track_log=log)
+    plan = rundir.read_plan(run_dir)
+    d = plan.directory
+    robot = plan.load_robot()
+    report = rundir.read_report(d) or {}
+    mu = report.get("friction", friction.DEFAULT_FRICTION)  # the default for plans written before it was recorded
+    return plot_plan(plan, robot, mu=mu, track_log=rundir.read_track(d, robot.nq))

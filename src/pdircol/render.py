@@ -62,25 +62,24 @@ def render_motion(run_dir, fps: int = 30, size: tuple[int, int] = (640, 480), sp
     import imageio.v2 as imageio
     import mujoco
 
+    from . import rundir
     from .simulation_model import build_sim_model
-    from .trajectory import plan_file, robot_of_plan
 
-    npz = plan_file(run_dir)
-    d = npz.parent
+    plan = rundir.read_plan(run_dir)
+    d = plan.directory
     if fps <= 0 or speed <= 0 or min(size) < 16:
         raise PdircolError("render: --fps and --speed must be > 0 and --size at least 16x16")
-    z = np.load(npz)
-    robot = robot_of_plan(npz)
+    robot = plan.load_robot()
     sim = build_sim_model(robot)
     model = sim.model
     model.vis.global_.offwidth = max(model.vis.global_.offwidth, size[0])
     model.vis.global_.offheight = max(model.vis.global_.offheight, size[1])
     model.vis.headlight.ambient[:] = 0.45
     model.vis.headlight.diffuse[:] = 0.55
-    tracks = [("plan", z["t_dense"], z["q_dense"])]
-    if (d / "track.npz").is_file():
-        tr = np.load(d / "track.npz")
-        tracks.append(("MuJoCo tracked", tr["t"], tr["q"]))
+    tracks = [("plan", plan.dense["t"], plan.dense["q"])]
+    log = rundir.read_track(d, robot.nq)
+    if log is not None:
+        tracks.append(("MuJoCo tracked", log["t"], log["q"]))
     T = max(trk[1][-1] for trk in tracks)
     times = np.arange(0.0, T + 1e-9, speed / fps)
     renderer = _renderer(model, size[1], size[0])
@@ -93,7 +92,7 @@ def render_motion(run_dir, fps: int = 30, size: tuple[int, int] = (640, 480), sp
     radius = 1.5 * float(np.max(sim.foot_radius)) if sim.foot_radius is not None else 0.03
     frames = []
     per_track = [_sample(t, q, times) for _, t, q in tracks]
-    contact = z["contact_dense"]
+    contact = plan.dense["contact"]
     for i, tt in enumerate(times):
         row = []
         for (label, _, _), qs in zip(tracks, per_track, strict=True):
@@ -103,7 +102,7 @@ def render_motion(run_dir, fps: int = 30, size: tuple[int, int] = (640, 480), sp
             mujoco.mj_kinematics(model, data)
             cam.lookat[:] = [q[0], q[1], 0.6 * robot.q_stand[2]]
             renderer.update_scene(data, camera=cam, scene_option=opt)
-            ci = min(int(np.searchsorted(z["t_dense"], tt, side="right")) - 1, len(contact) - 1)
+            ci = min(int(np.searchsorted(plan.dense["t"], tt, side="right")) - 1, len(contact) - 1)
             _add_contact_marks(renderer.scene, robot.foot_positions(q), contact[max(ci, 0)], radius)
             row.append(_label(renderer.render().copy(), f"{label}   t = {tt:5.2f} s"))
         frames.append(np.concatenate(row, axis=1))

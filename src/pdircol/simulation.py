@@ -16,6 +16,7 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
+from . import rundir
 from .controller import CONTROL_RATE_HZ, PD_RATE_HZ, Gains, PlanReference, WholeBodyController
 from .errors import PdircolError
 from .robot import Robot
@@ -253,4 +254,4 @@ def track_metrics(log: TrackLog, fell: bool) -> dict:
 
 
 def save_log(path, log: TrackLog):
-    np.savez(path, **asdict(log))
+    rundir.write_npz(path, asdict(log))

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from . import rundir
 from .controller import PlanReference
 from .simulation import TrackOptions, save_log, simulate
-from .trajectory import plan_file, robot_of_plan, write_json
 
 
 def track(source, opts: TrackOptions | None = None, progress: bool = True, plot: bool = True, **options) -> dict:
@@ -25,15 +25,15 @@ def track(source, opts: TrackOptions | None = None, progress: bool = True, plot:
         _, metrics = simulate(source.robot, ref, opts, progress=progress)
         metrics["plan_duration_s"] = ref.duration
         return metrics
-    npz = plan_file(source)
-    d = npz.parent
-    robot = robot_of_plan(npz)  # with the torque limits the plan was made for
-    ref = PlanReference.from_npz(npz)
+    plan = rundir.read_plan(source)
+    d = plan.directory
+    robot = plan.load_robot()  # with the torque limits the plan was made for
+    ref = PlanReference.from_plan_file(plan)
     log, metrics = simulate(robot, ref, opts, progress=progress)
-    metrics["plan"] = str(npz)
+    metrics["plan"] = str(plan.path)
     metrics["plan_duration_s"] = ref.duration
-    write_json(d / "track.json", metrics)
-    save_log(d / "track.npz", log)
+    rundir.write_json(d / rundir.TRACK_REPORT, metrics)
+    save_log(d / rundir.TRACK_LOG, log)
     if plot:
         from .plots import plot_tracking
 

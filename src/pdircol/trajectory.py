@@ -7,17 +7,14 @@ the dense trajectory are evaluated through the phase dynamics (eq. 13, 24).
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from . import friction, projected
+from . import friction, projected, rundir
 from .coordinates import from_pinocchio, to_pinocchio
 from .dynamics import PhaseDynamics
-from .errors import PdircolError
-from .robot import Robot, load_robot
+from .robot import Robot
 
 DENSE_RATE_HZ = 250.0
 
@@ -45,12 +42,16 @@ class Trajectory:
         return cls(tr.robot, t, q, V.copy(), U.copy(), lay.contact.copy(), lay.knot_phase.copy(), list(lay.contacts))
 
     @classmethod
-    def load(cls, path, robot: Robot) -> Trajectory:
-        z = np.load(path)
-        phase = z["phase"].astype(int)
+    def load(cls, path, robot: Robot | None = None) -> Trajectory:
+        """The knots of a run directory's ``trajectory.npz`` (:func:`pdircol.rundir.read_plan`); ``robot``
+        defaults to the one the plan was made for."""
+        f = rundir.read_plan(path)
+        z = f.knots
+        phase = np.asarray(z["phase"]).astype(int)
         contacts = []
         for p in range(int(phase.max()) + 1):
             contacts.append(tuple(bool(b) for b in z["contact"][np.flatnonzero(phase == p)[0]]))
+        robot = f.load_robot() if robot is None else robot
         return cls(robot, z["t"], z["q"], z["v"], z["tau"], z["contact"].astype(bool), phase, contacts)
 
     # geometry of the knots --------------------------------------------------------------------------
@@ -198,35 +199,11 @@ class Trajectory:
 
     # files ------------------------------------------------------------------------------------------
     def save(self, directory, dense: dict | None = None, robot_spec: str | None = None, mesh=None) -> dict:
-        """Write ``trajectory.npz`` (knots + dense samples, and the time-step bounds of ``mesh`` so that a warm
-        start re-solves on the same mesh) and ``trajectory.csv`` (dense) into ``directory``."""
-        d = Path(directory)
-        d.mkdir(parents=True, exist_ok=True)
+        """Write ``trajectory.npz`` and ``trajectory.csv`` into ``directory`` (:func:`pdircol.rundir.write_plan`);
+        returns the dense samples."""
         dense = self.sample() if dense is None else dense
-        extra = {} if mesh is None else {"mesh_dt_lo": mesh.dt_lo, "mesh_dt_hi": mesh.dt_hi}
-        np.savez(
-            d / "trajectory.npz",
-            robot=np.array(robot_spec or self.robot.name),
-            feet=np.array(self.robot.feet),
-            tau_limit=self.robot.tau_limit,
-            t=self.t, q=self.q, v=self.v, tau=self.tau, contact=self.contact, phase=self.phase,
-            t_dense=dense["t"], q_dense=dense["q"], v_dense=dense["v"], a_dense=dense["a"],
-            tau_dense=dense["tau"], contact_dense=dense["contact"], forces_dense=dense["forces"], **extra,
-        )  # fmt: skip
-        r = self.robot
-        header = (
-            ["t"]
-            + [f"q_{n}" for n in ["x", "y", "z", "qx", "qy", "qz", "qw"] + r.joint_names]
-            + [f"v_{n}" for n in ["vx", "vy", "vz", "wx", "wy", "wz"] + r.joint_names]
-            + [f"tau_{n}" for n in r.joint_names]
-            + [f"contact_{f}" for f in r.feet]
-            + [f"f{a}_{f}" for f in r.feet for a in "xyz"]
-        )
-        table = np.column_stack(
-            [dense["t"], dense["q"], dense["v"], dense["tau"], dense["contact"].astype(float),
-             dense["forces"].reshape(len(dense["t"]), -1)]
-        )  # fmt: skip
-        np.savetxt(d / "trajectory.csv", table, delimiter=",", header=",".join(header), comments="", fmt="%.9g")
+        knots = {"t": self.t, "q": self.q, "v": self.v, "tau": self.tau, "contact": self.contact, "phase": self.phase}
+        rundir.write_plan(directory, self.robot, knots, dense, robot_spec or self.robot.name, mesh)
         return dense
 
 
@@ -239,31 +216,3 @@ def hermite(x_l, f_l, x_r, f_r, h, s, slope: bool = False):
         return x
     dx = (6 * s2 - 6 * s) * (x_l - x_r) / h + (3 * s2 - 4 * s + 1) * f_l + (3 * s2 - 2 * s) * f_r
     return x, dx
-
-
-def write_json(path, obj):
-    def default(o):
-        if isinstance(o, np.generic):
-            return o.item()
-        if isinstance(o, np.ndarray):
-            return o.tolist()
-        raise TypeError(type(o))
-
-    Path(path).write_text(json.dumps(obj, indent=2, default=default, allow_nan=True) + "\n")
-
-
-def plan_file(run_dir) -> Path:
-    """``run_dir/trajectory.npz`` (or ``run_dir`` itself if it is that file); a clear error when missing."""
-    d = Path(run_dir)
-    npz = d if d.is_file() else d / "trajectory.npz"
-    if not npz.is_file():
-        raise PdircolError(f"DIR: no trajectory.npz in '{run_dir}'; run 'pdircol plan TASK --out {run_dir}' first")
-    return npz
-
-
-def robot_of_plan(npz_path):
-    """The robot a ``trajectory.npz`` was planned for: name/URDF, feet and the torque limits the plan was made
-    with (the model's own for files written before they were stored)."""
-    z = np.load(npz_path)
-    tau_limit = z["tau_limit"] if "tau_limit" in z.files else None
-    return load_robot(str(z["robot"]), [str(f) for f in z["feet"]], torque_limit=tau_limit)

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from . import meshes
+from . import meshes, rundir
 from .errors import PdircolError
 
 DEFAULT_GREY = (0.7, 0.7, 0.69, 1.0)
@@ -185,32 +185,20 @@ def _placements(robot, vm, geoms, copies, times, t_plan, contact, forces, n_inst
     return frames, base, near, (lo, hi)
 
 
-def _read_track(d: Path, nq: int):
-    """``(t, q)`` of ``d/track.npz`` when it is there and fits the robot, else None."""
-    if not (d / "track.npz").is_file():
-        return None
-    log = np.load(d / "track.npz")
-    if "t" in log.files and "q" in log.files and log["q"].ndim == 2 and log["q"].shape[1] == nq:
-        return np.asarray(log["t"], dtype=float), np.asarray(log["q"], dtype=float)
-    return None
-
-
 def write_viewer(run_dir, fps: float = 50, max_triangles: int = 60000) -> Path:
     """Write ``run_dir/motion.html`` (plan, and MuJoCo track if ``track.npz`` exists); return its path."""
-    from .trajectory import plan_file, robot_of_plan
-
-    npz = plan_file(run_dir)
     if not fps > 0:
         raise PdircolError(f"--fps: must be > 0, got {fps}")
-    d = npz.parent
-    plan = np.load(npz)
-    robot = robot_of_plan(npz)
+    plan = rundir.read_plan(run_dir)
+    d = plan.directory
+    robot = plan.load_robot()
     model = robot.model
-    t_plan = np.asarray(plan["t_dense"], dtype=float)
-    q_plan = np.asarray(plan["q_dense"], dtype=float)
-    contact = np.asarray(plan["contact_dense"], dtype=bool)
-    forces = np.asarray(plan["forces_dense"], dtype=float) if "forces_dense" in plan.files else None
-    track = _read_track(d, model.nq)
+    t_plan = np.asarray(plan.dense["t"], dtype=float)
+    q_plan = np.asarray(plan.dense["q"], dtype=float)
+    contact = np.asarray(plan.dense["contact"], dtype=bool)
+    forces = np.asarray(plan.dense["forces"], dtype=float)
+    log = rundir.read_track(d, model.nq)
+    track = None if log is None else (np.asarray(log["t"], dtype=float), np.asarray(log["q"], dtype=float))
     duration = float(max(t_plan[-1], track[0][-1] if track is not None else 0.0))
     n_frames = max(int(np.ceil(duration * fps - 1e-9)) + 1, 2)
     times = np.linspace(0.0, duration, n_frames)
@@ -256,9 +244,7 @@ def write_viewer(run_dir, fps: float = 50, max_triangles: int = 60000) -> Path:
     text = json.dumps(payload, separators=(",", ":")).replace("</", "<\\/")
     page = resources.files("pdircol").joinpath("web", "player.html").read_text(encoding="utf-8")
     out = d / "motion.html"
-    tmp = out.with_suffix(".html.tmp")
-    tmp.write_text(page.replace("__TITLE__", _html_escape(payload["title"])).replace("__DATA__", text))
-    tmp.replace(out)
+    rundir.write_text(out, page.replace("__TITLE__", _html_escape(payload["title"])).replace("__DATA__", text))
     return out
 
 

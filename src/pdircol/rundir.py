@@ -1,0 +1,178 @@
+"""A run directory, and the one reader and writer of its files.
+
+``DIR/report.json`` (the plan's report), ``DIR/trajectory.npz`` and ``DIR/trajectory.csv`` (the plan),
+``DIR/track.json`` and ``DIR/track.npz`` (a MuJoCo run of it). Every file is written to a temporary name and
+renamed into place, so a reader never sees half a file. Every reader checks that what it needs is there and
+finite, and a bad file is one line naming it and what is wrong (:class:`~pdircol.errors.PdircolError`, exit 2).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import PdircolError
+
+PLAN = "trajectory.npz"
+PLAN_CSV = "trajectory.csv"
+REPORT = "report.json"
+TRACK_LOG = "track.npz"
+TRACK_REPORT = "track.json"
+
+KNOTS = ("t", "q", "v", "tau", "contact", "phase")
+DENSE = ("t", "q", "v", "a", "tau", "contact", "forces")  # stored as <key>_dense, as Trajectory.sample() names them
+
+
+@dataclass
+class PlanFile:
+    """The contents of a ``trajectory.npz``: the robot it was planned for, the knots, the 250 Hz samples and the
+    mesh's time-step bounds (``None`` in files written before they were stored)."""
+
+    path: Path
+    robot: str  # example-robot-data name or URDF path
+    feet: list[str]
+    tau_limit: np.ndarray | None  # the torque limits the plan was made with (None: the model's)
+    knots: dict  # KNOTS -> arrays
+    dense: dict  # DENSE -> arrays
+    mesh_dt: tuple[np.ndarray, np.ndarray] | None
+
+    @property
+    def directory(self) -> Path:
+        return self.path.parent
+
+    def load_robot(self):
+        """The :class:`~pdircol.robot.Robot` of the plan, with the torque limits the plan was made with."""
+        from .robot import load_robot
+
+        return load_robot(self.robot, self.feet, torque_limit=self.tau_limit)
+
+
+def plan_file(run_dir) -> Path:
+    """``run_dir/trajectory.npz`` (or ``run_dir`` itself if it is that file); a clear error when missing."""
+    d = Path(run_dir)
+    npz = d if d.is_file() else d / PLAN
+    if not npz.is_file():
+        raise PdircolError(f"DIR: no {PLAN} in '{run_dir}'; run 'pdircol plan TASK --out {run_dir}' first")
+    return npz
+
+
+def _load_npz(path: Path) -> dict:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise PdircolError(f"{path}: not a readable npz file ({str(exc).splitlines()[0] if str(exc) else exc!r}); "
+                           "plan or track again") from None  # fmt: skip
+
+
+def _need(z: dict, keys, path: Path, finite=()) -> None:
+    missing = [k for k in keys if k not in z]
+    if missing:
+        raise PdircolError(f"{path}: incomplete, no {', '.join(missing)}; plan or track again")
+    for k in finite:
+        if not np.all(np.isfinite(np.asarray(z[k], dtype=float))):
+            raise PdircolError(f"{path}: '{k}' contains NaN or inf; this plan cannot be used, plan again")
+
+
+def read_plan(run_dir) -> PlanFile:
+    """The plan of a run directory (or a ``trajectory.npz`` path)."""
+    path = plan_file(run_dir)
+    z = _load_npz(path)
+    dense_keys = [f"{k}_dense" for k in DENSE]
+    _need(z, ("robot", "feet", *KNOTS, *dense_keys), path,
+          finite=("t", "q", "v", "tau", "t_dense", "q_dense", "v_dense", "tau_dense"))  # fmt: skip
+    q, qd = z["q"], z["q_dense"]
+    if q.ndim != 2 or qd.ndim != 2 or q.shape[1] != qd.shape[1] or len(z["t"]) != len(q) or len(z["t_dense"]) < 2:
+        raise PdircolError(f"{path}: inconsistent array shapes (q {q.shape}, q_dense {qd.shape}); plan again")
+    mesh = (z["mesh_dt_lo"], z["mesh_dt_hi"]) if "mesh_dt_lo" in z and "mesh_dt_hi" in z else None
+    return PlanFile(
+        path=path, robot=str(z["robot"]), feet=[str(f) for f in z["feet"]],
+        tau_limit=z["tau_limit"] if "tau_limit" in z else None,
+        knots={k: z[k] for k in KNOTS}, dense={k: z[f"{k}_dense"] for k in DENSE}, mesh_dt=mesh,
+    )  # fmt: skip
+
+
+def read_track(run_dir, nq: int | None = None) -> dict | None:
+    """``DIR/track.npz`` as a dictionary of arrays, or None when there is none (or it is for another robot)."""
+    path = Path(run_dir) / TRACK_LOG
+    if not path.is_file():
+        return None
+    z = _load_npz(path)
+    _need(z, ("t", "q"), path)
+    if z["q"].ndim != 2 or (nq is not None and z["q"].shape[1] != nq):
+        return None
+    return z
+
+
+def read_report(run_dir) -> dict | None:
+    """``DIR/report.json``, or None when there is none."""
+    path = Path(run_dir) / REPORT
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise PdircolError(f"{path}: not valid JSON ({exc}); plan again") from None
+
+
+def _atomic(path: Path, write) -> None:
+    """``write(file)`` into a temporary file beside ``path``, then rename it into place."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "wb") as f:
+            write(f)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def write_text(path, text: str) -> None:
+    _atomic(path, lambda f: f.write(text.encode("utf-8")))
+
+
+def write_json(path, obj) -> None:
+    def default(o):
+        if isinstance(o, np.generic):
+            return o.item()
+        if isinstance(o, np.ndarray):
+            return o.tolist()
+        raise TypeError(type(o))
+
+    write_text(path, json.dumps(obj, indent=2, default=default, allow_nan=True) + "\n")
+
+
+def write_npz(path, arrays: dict) -> None:
+    _atomic(path, lambda f: np.savez(f, **arrays))
+
+
+def write_plan(directory, robot, knots: dict, dense: dict, robot_spec: str, mesh=None) -> None:
+    """``trajectory.npz`` (knots, dense samples, the robot, and the time-step bounds of ``mesh`` so that a warm
+    start re-solves on the same mesh) and ``trajectory.csv`` (the dense samples as a table)."""
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    arrays = {"robot": np.array(robot_spec), "feet": np.array(robot.feet), "tau_limit": robot.tau_limit}
+    arrays |= {k: knots[k] for k in KNOTS} | {f"{k}_dense": dense[k] for k in DENSE}
+    if mesh is not None:
+        arrays |= {"mesh_dt_lo": mesh.dt_lo, "mesh_dt_hi": mesh.dt_hi}
+    write_npz(d / PLAN, arrays)
+    header = (
+        ["t"]
+        + [f"q_{n}" for n in ["x", "y", "z", "qx", "qy", "qz", "qw"] + robot.joint_names]
+        + [f"v_{n}" for n in ["vx", "vy", "vz", "wx", "wy", "wz"] + robot.joint_names]
+        + [f"tau_{n}" for n in robot.joint_names]
+        + [f"contact_{f}" for f in robot.feet]
+        + [f"f{a}_{f}" for f in robot.feet for a in "xyz"]
+    )
+    table = np.column_stack(
+        [dense["t"], dense["q"], dense["v"], dense["tau"], dense["contact"].astype(float),
+         dense["forces"].reshape(len(dense["t"]), -1)]
+    )  # fmt: skip
+    _atomic(d / PLAN_CSV, lambda f: np.savetxt(f, table, delimiter=",", header=",".join(header), comments="",
+                                               fmt="%.9g"))  # fmt: skip

@@ -1,0 +1,65 @@
+"""The run directory's reader and writer: what it writes reads back, bad files are one clear error (exit 2)."""
+
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from pdircol import rundir
+from pdircol.errors import PdircolError
+
+
+def test_plan_file_round_trip(jump_plan):
+    plan, out = jump_plan
+    f = rundir.read_plan(out)
+    traj = plan.trajectory
+    np.testing.assert_array_equal(f.knots["q"], traj.q)
+    np.testing.assert_array_equal(f.dense["tau"], plan.dense["tau"])
+    np.testing.assert_array_equal(f.mesh_dt[0], plan.mesh.dt_lo)
+    assert f.feet == list(plan.robot.feet) and f.robot == plan.task.robot
+    np.testing.assert_array_equal(f.load_robot().tau_limit, plan.robot.tau_limit)
+    assert not [p.name for p in out.iterdir() if p.name.endswith(".tmp")]  # renamed into place
+    assert rundir.read_report(out)["status"] == plan.status
+
+
+def _copy(out, tmp_path, **change):
+    """A copy of the plan directory whose trajectory.npz has keys changed (None: removed)."""
+    d = tmp_path / "run"
+    shutil.copytree(out, d)
+    with np.load(d / rundir.PLAN) as z:
+        arrays = {k: z[k] for k in z.files}
+    for k, v in change.items():
+        if v is None:
+            arrays.pop(k)
+        else:
+            arrays[k] = v
+    rundir.write_npz(d / rundir.PLAN, arrays)
+    return d
+
+
+def test_bad_plan_files_name_the_file_and_the_problem(jump_plan, tmp_path):
+    _, out = jump_plan
+    d = _copy(out, tmp_path, q_dense=None)
+    with pytest.raises(PdircolError, match="incomplete, no q_dense"):
+        rundir.read_plan(d)
+    with np.load(out / rundir.PLAN) as z:
+        q = z["q"].copy()
+    q[3, 0] = np.nan
+    d2 = _copy(out, tmp_path / "nan", q=q)
+    with pytest.raises(PdircolError, match="'q' contains NaN or inf"):
+        rundir.read_plan(d2)
+    (tmp_path / "cut").mkdir()
+    (tmp_path / "cut" / rundir.PLAN).write_bytes((out / rundir.PLAN).read_bytes()[:500])  # truncated
+    with pytest.raises(PdircolError, match="not a readable npz file"):
+        rundir.read_plan(tmp_path / "cut")
+
+
+def test_cli_exits_2_on_a_corrupt_plan(tmp_path):
+    (tmp_path / rundir.PLAN).write_bytes(b"not a zip file")
+    proc = subprocess.run([sys.executable, "-m", "pdircol.cli", "plot", str(tmp_path)], capture_output=True,
+                          text=True)  # fmt: skip
+    assert proc.returncode == 2, proc.stderr
+    assert "not a readable npz file" in proc.stderr and "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
