@@ -234,11 +234,11 @@ def _eval_h(*args):  # L-BFGS only: IPOPT never asks for the Hessian of the Lagr
     return False
 
 
-def _intermediate(p, alg_mod, iter_count, obj_value, inf_pr, inf_du, mu, d_norm, regularization_size, alpha_du,
+def _intermediate(p, alg_mod, iter_count, obj_value, inf_pr, inf_du, barrier, d_norm, regularization_size, alpha_du,
                   alpha_pr, ls_trials):  # fmt: skip
     if p._intermediate is None:
         return True
-    r = p._intermediate(alg_mod, iter_count, obj_value, inf_pr, inf_du, mu, d_norm, regularization_size,
+    r = p._intermediate(alg_mod, iter_count, obj_value, inf_pr, inf_du, barrier, d_norm, regularization_size,
                         alpha_du, alpha_pr, ls_trials)  # fmt: skip
     return True if r is None else r
 
@@ -258,7 +258,7 @@ def _ptr(a: np.ndarray):
 class Problem:
     """``cyipopt.Problem`` for first-derivative NLPs: ``problem_obj`` has ``objective(x)``, ``gradient(x)``,
     ``constraints(x)``, ``jacobian(x)`` (nonzero values), ``jacobianstructure()`` (rows, cols; dense if absent)
-    and optionally ``intermediate(alg_mod, iter_count, obj_value, inf_pr, inf_du, mu, d_norm,
+    and optionally ``intermediate(alg_mod, iter_count, obj_value, inf_pr, inf_du, barrier, d_norm,
     regularization_size, alpha_du, alpha_pr, ls_trials)`` (return False to stop)."""
 
     def __init__(self, n, m, problem_obj=None, lb=None, ub=None, cl=None, cu=None):

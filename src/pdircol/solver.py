@@ -130,7 +130,7 @@ class _Problem:
         self.eval_time += time.perf_counter() - t
         return self._jac
 
-    def intermediate(self, alg_mod, iter_count, obj_value, inf_pr, inf_du, mu, d_norm, regularization_size,
+    def intermediate(self, alg_mod, iter_count, obj_value, inf_pr, inf_du, barrier, d_norm, regularization_size,
                      alpha_du, alpha_pr, ls_trials):  # fmt: skip
         self.iterations = iter_count
         try:
@@ -147,7 +147,7 @@ class _Problem:
             if iter_count % 20 == 0:
                 print(f"{'iter':>5} {'objective':>12} {'inf_pr':>9} {'inf_du':>9} {'lg(mu)':>6} {'alpha':>8}",
                       file=sys.stderr)  # fmt: skip
-            lgmu = np.log10(mu) if mu > 0 else -np.inf
+            lgmu = np.log10(barrier) if barrier > 0 else -np.inf  # IPOPT's barrier parameter (not friction)
             print(f"{iter_count:5d} {obj_value:12.5e} {inf_pr:9.2e} {inf_du:9.2e} {lgmu:6.1f} {alpha_pr:8.2e}"
                   f"{' r' if alg_mod else ''}", file=sys.stderr, flush=True)  # fmt: skip
         return True
