@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from pdircol.accuracy import Tolerance, quadrature_errors, rollout_errors
+from pdircol.ocp.task import load_task
 from pdircol.planner import plan
-from pdircol.task import load_task
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT = ["hyq_jump_forward", "hyq_trot_forward", "hyq_walk_forward", "go1_jump", "anymal_trot"]

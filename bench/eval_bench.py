@@ -1,6 +1,6 @@
 """Benchmark the NLP evaluation (constraint values and sparse Jacobian) on the shipped tasks.
 
-Times the solver callbacks of :class:`pdircol.solver._Problem` at a slightly perturbed initial guess:
+Times the solver callbacks of :class:`pdircol.solvers.ipopt._Problem` at a slightly perturbed initial guess:
 ``g`` = ``constraints(z)``, ``jac`` = ``jacobian(z)`` at a fresh ``z``, and ``g+jac`` = both at the same ``z``
 (what IPOPT asks for at an accepted iterate). Light: a few dozen evaluations per task, one process.
 
@@ -26,9 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
+from pdircol.ocp.task import load_task
 from pdircol.planner import build
-from pdircol.solver import _Problem
-from pdircol.task import load_task
+from pdircol.solvers.ipopt import _Problem
 
 ROOT = Path(__file__).resolve().parents[1]
 RTOL = 1e-12  # allowed difference to a snapshot, relative to the largest value of each constraint group

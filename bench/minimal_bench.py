@@ -23,9 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
+from pdircol.ocp.task import load_task
 from pdircol.planner import plan
-from pdircol.simulation import TrackOptions
-from pdircol.task import load_task
+from pdircol.sim.simulation import TrackOptions
 from pdircol.tracking import track
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -13,8 +13,8 @@ import platform
 import time
 from pathlib import Path
 
+from pdircol.ocp.task import load_task
 from pdircol.planner import plan
-from pdircol.task import load_task
 
 ROOT = Path(__file__).resolve().parents[1]
 

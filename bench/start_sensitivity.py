@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from pdircol.ocp.task import load_task
 from pdircol.planner import build, solve_accurately, solver_options
-from pdircol.task import load_task
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -10,18 +10,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pdircol import projected
 from pdircol.accuracy import Tolerance, quadrature_errors, rollout_errors
-from pdircol.coordinates import base_rates, from_pinocchio, to_pinocchio
+from pdircol.model import projected
+from pdircol.model.coordinates import base_rates, from_pinocchio, to_pinocchio
+from pdircol.ocp.task import load_task
 from pdircol.planner import plan
-from pdircol.task import load_task
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def reference_miss(traj, k, substeps=200):
     """Independent of :func:`rollout_errors`: RK4 in the optimizer's coordinates ``[p, rpy, joints]`` (not on the
-    manifold) on the paper's eq. 13 as written in :mod:`pdircol.projected` (not Pinocchio's constraintDynamics)."""
+    manifold) on the paper's eq. 13 as written in :mod:`pdircol.model.projected` (not Pinocchio's
+    constraintDynamics)."""
     r = traj.robot
     nv = r.nv
     mask = traj.contacts[traj.phase[k]]

@@ -9,9 +9,9 @@ import pinocchio as pin
 import pytest
 
 from pdircol import rundir
-from pdircol.controller import Gains, PlanReference, WholeBodyController, base_error
-from pdircol.projected import constraint_jacobian, mass_matrix, projector, selection_matrix
-from pdircol.simulation import Push, TrackOptions, simulate
+from pdircol.control.controller import Gains, PlanReference, WholeBodyController, base_error
+from pdircol.model.projected import constraint_jacobian, mass_matrix, projector, selection_matrix
+from pdircol.sim.simulation import Push, TrackOptions, simulate
 
 
 def _standing_reference(robot, duration=1.0):
@@ -134,9 +134,9 @@ def test_track_cli_writes_the_report_and_plot(jump_plan):
 def test_joint_pd_gains_are_capped_for_light_legs(hyq):
     """The 1 kHz joint PD is explicit: its damping must stay below 2 M_ii / dt. HyQ keeps its gains; Solo12's light
     legs (knee 0.0005 kg m^2) get gains scaled down to kd dt / M_ii = PD_DAMPING_CAP, kp in the same ratio."""
-    from pdircol.controller import PD_DAMPING_CAP, PD_RATE_HZ, Gains, joint_pd_gains
-    from pdircol.projected import mass_matrix
-    from pdircol.robot import load_robot
+    from pdircol.control.controller import PD_DAMPING_CAP, PD_RATE_HZ, Gains, joint_pd_gains
+    from pdircol.model.projected import mass_matrix
+    from pdircol.model.robot import load_robot
 
     g = Gains()
     kp, kd = joint_pd_gains(hyq, g)
@@ -150,7 +150,7 @@ def test_joint_pd_gains_are_capped_for_light_legs(hyq):
 
 def test_saturated_fraction_counts_only_commands_beyond_the_limit():
     """Negative torques within the limit are not saturation (track.json said 0.35 for a trot that never saturated)."""
-    from pdircol.simulation import TrackLog, track_metrics
+    from pdircol.sim.simulation import TrackLog, track_metrics
 
     n, nu = 4, 2
     cmd = np.array([[-50.0, 30.0], [-119.0, 0.0], [-150.0, 10.0], [125.0, -20.0]])  # limit 120 Nm

@@ -6,10 +6,10 @@ import tomllib
 
 import pytest
 
-from pdircol.defaults import FLIGHT_APEX_H, INTERVALS, derived_values, resolve
+from pdircol.model.robot import load_robot
+from pdircol.ocp.defaults import FLIGHT_APEX_H, INTERVALS, derived_values, resolve
+from pdircol.ocp.task import parse_task
 from pdircol.ocp.transcription import Transcription
-from pdircol.robot import load_robot
-from pdircol.task import parse_task
 
 MINIMAL = """
 name = "minimal"

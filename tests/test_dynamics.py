@@ -6,9 +6,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from pdircol import projected
-from pdircol.coordinates import base_rates, from_pinocchio, to_pinocchio
-from pdircol.dynamics import FootKinematics, ImpactMap, PhaseDynamics
+from pdircol.model import projected
+from pdircol.model.coordinates import base_rates, from_pinocchio, to_pinocchio
+from pdircol.model.dynamics import FootKinematics, ImpactMap, PhaseDynamics
 
 
 def _state(r, rng, mask):

@@ -1,11 +1,11 @@
-"""The ctypes binding of IPOPT's C interface (pdircol.ipopt_c) against the classic HS071 and against cyipopt."""
+"""The ctypes binding of IPOPT's C interface (pdircol.solvers.ipopt_c) against the classic HS071 and against cyipopt."""
 
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from pdircol import ipopt_c
+from pdircol.solvers import ipopt_c
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -106,9 +106,9 @@ def test_callback_exception_propagates(where):
 
 def test_trot_first_iterations_match_cyipopt(monkeypatch):
     """Same library, same algorithm: 5 iterations through either binding give the same numbers."""
+    from pdircol.ocp.task import load_task
     from pdircol.planner import build, solver_options
-    from pdircol.solver import solve
-    from pdircol.task import load_task
+    from pdircol.solvers.ipopt import solve
 
     task = load_task(ROOT / "tasks" / "trot.toml")
     _, tr = build(task)

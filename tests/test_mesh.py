@@ -6,9 +6,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pdircol.mesh import MAX_PIECES, Mesh, pieces, refine
+from pdircol.ocp.mesh import MAX_PIECES, Mesh, pieces, refine
+from pdircol.ocp.task import load_task
 from pdircol.planner import build
-from pdircol.task import load_task
 from pdircol.trajectory import hermite
 
 ROOT = Path(__file__).resolve().parents[1]

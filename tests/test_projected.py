@@ -11,8 +11,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from pdircol import projected as pj
-from pdircol.robot import load_robot
+from pdircol.model import projected as pj
+from pdircol.model.robot import load_robot
 
 TOL = 1e-9
 FEET = ["lf_foot", "rf_foot", "lh_foot", "rh_foot"]

@@ -9,7 +9,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from pdircol.robot import ASSUMED_TORQUE, CROUCH, _leg_chains, _stands_reasonably, load_robot
+from pdircol.model.robot import ASSUMED_TORQUE, CROUCH, _leg_chains, _stands_reasonably, load_robot
 
 HYQ_FEET = ["lf_foot", "rf_foot", "lh_foot", "rh_foot"]
 SOLO_FEET = ["FL_FOOT", "FR_FOOT", "HL_FOOT", "HR_FOOT"]

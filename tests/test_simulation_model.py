@@ -5,7 +5,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from pdircol.simulation_model import SIM_FRICTION, build_sim_model
+from pdircol.sim.mujoco_model import SIM_FRICTION, build_sim_model
 
 NSTATES = 5
 
@@ -157,12 +157,12 @@ def test_visual_meshes_placed_like_pinocchio(sim, hyq):
 
 
 def test_no_meshes_fallback(hyq, tmp_path, monkeypatch):
-    import pdircol.meshes
+    import pdircol.model.meshes
 
     def fail(*args):
         raise OSError("cannot export")
 
-    monkeypatch.setattr(pdircol.meshes, "stl_file", fail)
+    monkeypatch.setattr(pdircol.model.meshes, "stl_file", fail)
     with pytest.warns(UserWarning, match="not exported"):
         sim = build_sim_model(hyq, cache_dir=tmp_path)
     assert sim.model.nmesh == 0

@@ -6,7 +6,7 @@ import sys
 import pytest
 
 from pdircol.errors import TaskError
-from pdircol.task import distribute_knots, parse_task
+from pdircol.ocp.task import distribute_knots, parse_task
 
 BASE = """
 name = "t"

@@ -5,9 +5,9 @@ import dataclasses
 import numpy as np
 
 from pdircol.ocp.bounds import stance_fixes_base
+from pdircol.ocp.task import parse_task
 from pdircol.planner import build
-from pdircol.solver import _Problem
-from pdircol.task import parse_task
+from pdircol.solvers.ipopt import _Problem
 
 FEET = ["lf_foot", "rf_foot", "lh_foot", "rh_foot"]
 

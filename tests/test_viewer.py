@@ -11,7 +11,7 @@ import pytest
 
 from pdircol.cli import main
 from pdircol.errors import PdircolError
-from pdircol.viewer import write_viewer
+from pdircol.viz.viewer import write_viewer
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 CHROMIUM_FLAGS = [

@@ -31,7 +31,7 @@ def __getattr__(name):  # lazy: importing pdircol does not load Pinocchio, IPOPT
 
         return getattr(planner, name)
     if name in ("Task", "load_task", "parse_task"):
-        from . import task
+        from .ocp import task
 
         return getattr(task, name)
     if name == "Tolerance":
@@ -39,7 +39,7 @@ def __getattr__(name):  # lazy: importing pdircol does not load Pinocchio, IPOPT
 
         return Tolerance
     if name == "TrackOptions":
-        from .simulation import TrackOptions
+        from .sim.simulation import TrackOptions
 
         return TrackOptions
     if name in ("FootPosition", "KnotFunction", "KnotFunctionCost"):

@@ -5,7 +5,7 @@ A plan is executable when its torques, applied to the rigid-body dynamics with t
 :func:`rollout_errors` integrates exactly that, interval by interval: from the left knot, with the plan's linearly
 interpolated torques (as the Hermite-Simpson midpoint ``u_c = (u_l + u_r)/2`` assumes), RK4 on the configuration
 manifold, and measures the miss at the right knot. That miss is the local error of the collocation spline, the
-quantity mesh refinement drives below a tolerance (:mod:`pdircol.mesh`).
+quantity mesh refinement drives below a tolerance (:mod:`pdircol.ocp.mesh`).
 
 :func:`quadrature_errors` is the cheaper estimate of Betts (*Practical Methods for Optimal Control*, 2nd ed.,
 sec. 4.7): the integral over the interval of the spline's residual ``x_s'(t) - f(x_s(t), u(t))`` by Simpson's rule
@@ -127,7 +127,7 @@ def quadrature_errors(traj) -> IntervalErrors:
     """Betts' estimate: ``e = int |x_s' - f(x_s, u)| dt ~ h/3 (r(1/4) + r(3/4))`` per interval (Simpson on the
     quarter points, the residual ``r`` being 0 at both knots and at the midpoint), mapped to the same physical
     quantities as :func:`rollout_errors` through the left knot's foot Jacobians."""
-    from .coordinates import base_rates
+    from .model.coordinates import base_rates
     from .trajectory import hermite
 
     r = traj.robot

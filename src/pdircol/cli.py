@@ -122,8 +122,8 @@ def _ipopt_value(text: str):
 
 
 def _cmd_plan(args) -> int:
+    from .ocp.task import load_task
     from .planner import plan
-    from .task import load_task
 
     task = load_task(args.task)
     out = Path(args.out) if args.out else Path("runs") / task.name
@@ -172,7 +172,7 @@ def summary_line(rep: dict, out) -> str:
 
 
 def _write_plots(run_dir) -> list:
-    from .plots import write_plots
+    from .viz.plots import write_plots
 
     paths = write_plots(run_dir)
     print(f"wrote {len(paths)} figures to {paths[0].parent}: " + ", ".join(p.name for p in paths))
@@ -180,7 +180,7 @@ def _write_plots(run_dir) -> list:
 
 
 def _cmd_render(args) -> int:
-    from .render import render_motion  # first: it selects offscreen OpenGL before MuJoCo is imported
+    from .viz.render import render_motion  # first: it selects offscreen OpenGL before MuJoCo is imported
 
     try:
         w, h = (int(x) for x in args.size.lower().split("x"))
@@ -193,8 +193,8 @@ def _cmd_render(args) -> int:
 
 
 def _cmd_track(args) -> int:
-    from .simulation import Push, TrackOptions
-    from .simulation_model import SIM_FRICTION
+    from .sim.mujoco_model import SIM_FRICTION
+    from .sim.simulation import Push, TrackOptions
     from .tracking import track
 
     if args.friction is None:
@@ -241,7 +241,7 @@ def main(argv=None) -> int:
             _write_plots(args.dir)
             return 0
         if args.command == "view":
-            from .viewer import write_viewer
+            from .viz.viewer import write_viewer
 
             path = write_viewer(args.dir, fps=args.fps)
             print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")

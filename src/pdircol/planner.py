@@ -1,7 +1,7 @@
 """Plan a task end to end: build the NLP, solve it, refine the mesh until the plan is accurate, check the motion,
 write report.json and the trajectory files.
 
-Accuracy by construction (:mod:`pdircol.accuracy`, :mod:`pdircol.mesh`): after every solve the local error of each
+Accuracy by construction (:mod:`pdircol.accuracy`, :mod:`pdircol.ocp.mesh`): after every solve the local error of each
 interval is measured by integrating the true constrained dynamics with the plan's torques; the intervals over the
 task's tolerance are split, the solution is carried over as the warm start and the NLP is solved again, until every
 interval is within tolerance or ``accuracy.max_rounds`` refinement rounds are spent. A plan that still misses the
@@ -21,14 +21,14 @@ import numpy as np
 import pinocchio as pin
 
 from .accuracy import IntervalErrors, rollout_errors
-from .coordinates import from_pinocchio
-from .defaults import limits_used, resolve
-from .mesh import Mesh, refine
+from .model.coordinates import from_pinocchio
+from .model.robot import Robot, load_robot
+from .ocp.defaults import limits_used, resolve
+from .ocp.mesh import Mesh, refine
+from .ocp.task import Task
 from .ocp.transcription import Transcription
-from .robot import Robot, load_robot
 from .rundir import REPORT, read_plan, write_json
-from .solver import SolveResult, solve
-from .task import Task
+from .solvers.ipopt import SolveResult, solve
 from .trajectory import Trajectory
 
 # Start near the solution: a small barrier parameter, the start kept (almost) where it is, and bound multipliers

@@ -46,8 +46,8 @@ class PlanFile:
         return self.path.parent
 
     def load_robot(self):
-        """The :class:`~pdircol.robot.Robot` of the plan, with the torque limits the plan was made with."""
-        from .robot import load_robot
+        """The :class:`~pdircol.model.robot.Robot` of the plan, with the torque limits the plan was made with."""
+        from .model.robot import load_robot
 
         return load_robot(self.robot, self.feet, torque_limit=self.tau_limit)
 

@@ -6,8 +6,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from . import rundir
-from .controller import PlanReference
-from .simulation import TrackOptions, save_log, simulate
+from .control.controller import PlanReference
+from .sim.simulation import TrackOptions, save_log, simulate
 
 
 def track(source, opts: TrackOptions | None = None, progress: bool = True, plot: bool = True, **options) -> dict:
@@ -15,7 +15,7 @@ def track(source, opts: TrackOptions | None = None, progress: bool = True, plot:
 
     ``source``: a :class:`~pdircol.planner.Plan` (simulated from memory, nothing written) or a run directory with
     ``trajectory.npz`` (``track.json``, ``track.npz`` and, with ``plot``, ``track.png`` are written there).
-    ``opts`` or keyword arguments: :class:`~pdircol.simulation.TrackOptions` (``mass_scale``, ``friction``,
+    ``opts`` or keyword arguments: :class:`~pdircol.sim.simulation.TrackOptions` (``mass_scale``, ``friction``,
     ``push``, ``noise``, ``feedback``, ``seed``, ``hold``, ``gains``).
     """
     opts = opts or TrackOptions(**options)
@@ -35,7 +35,7 @@ def track(source, opts: TrackOptions | None = None, progress: bool = True, plot:
     rundir.write_json(d / rundir.TRACK_REPORT, metrics)
     save_log(d / rundir.TRACK_LOG, log)
     if plot:
-        from .plots import plot_tracking
+        from .viz.plots import plot_tracking
 
         fb = "feedback linearization + joint PD" if opts.feedback else "feed-forward + joint PD (no feedback)"
         title = f"{d.name}: {fb}; mass x{opts.mass_scale:g}, friction {opts.friction:g}"

@@ -11,10 +11,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import friction, projected, rundir
-from .coordinates import from_pinocchio, to_pinocchio
-from .dynamics import PhaseDynamics
-from .robot import Robot
+from . import rundir
+from .model import friction, projected
+from .model.coordinates import from_pinocchio, to_pinocchio
+from .model.dynamics import PhaseDynamics
+from .model.robot import Robot
 
 DENSE_RATE_HZ = 250.0
 

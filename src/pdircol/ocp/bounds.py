@@ -7,11 +7,11 @@ import math
 
 import numpy as np
 
-from ..coordinates import from_pinocchio
-from ..projected import constraint_jacobian
-from ..robot import Robot
-from ..task import GOAL_KEYS, Task
+from ..model.coordinates import from_pinocchio
+from ..model.projected import constraint_jacobian
+from ..model.robot import Robot
 from .layout import Layout
+from .task import GOAL_KEYS, Task
 
 TILT_LIMIT = 1.3  # rad, |roll| and |pitch| of the base (away from the Euler singularity at pi/2)
 

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..robot import Robot
-from ..task import COST_TERMS, Task
+from ..model.robot import Robot
 from .layout import Layout
+from .task import COST_TERMS, Task
 
 DEFAULT_COST = dict.fromkeys(COST_TERMS, 0.0)
 

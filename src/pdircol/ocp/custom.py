@@ -17,7 +17,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ..coordinates import to_pinocchio
+from ..model.coordinates import to_pinocchio
 from .constraints.base import ConstraintSet
 from .costs import CostTerm
 from .layout import Layout

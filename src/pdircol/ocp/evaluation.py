@@ -4,8 +4,8 @@ defects with their chain rule (paper eq. 4, compressed form):
 ``x_c = (x_l + x_r)/2 + dt/8 (f_l - f_r)``, ``u_c = (u_l + u_r)/2``,
 ``defect = x_r - x_l - dt/6 (f_l + 4 f(x_c, u_c) + f_r)``, ``f`` the projected dynamics of the phase (eq. 13).
 
-Everything is batched: one call of :class:`~pdircol.dynamics.PhaseDynamics` per phase for all its knots (or
-midpoints), one of :class:`~pdircol.dynamics.FootKinematics` for all knots. The constraint sets and costs read the
+Everything is batched: one call of :class:`~pdircol.model.dynamics.PhaseDynamics` per phase for all its knots (or
+midpoints), one of :class:`~pdircol.model.dynamics.FootKinematics` for all knots. The constraint sets and costs read the
 :class:`Evaluation`; the :class:`Evaluator` caches the one of the last ``y`` and adds the derivatives on demand.
 """
 
@@ -15,9 +15,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..coordinates import base_rates, to_pinocchio_batch
-from ..dynamics import FootKinematics, ImpactMap, PhaseDynamics
-from ..robot import Robot
+from ..model.coordinates import base_rates, to_pinocchio_batch
+from ..model.dynamics import FootKinematics, ImpactMap, PhaseDynamics
+from ..model.robot import Robot
 from .layout import Layout
 
 
@@ -27,7 +27,7 @@ class Evaluation:
     until :meth:`Evaluator.evaluate` is asked for them. Per-phase lists hold one array per phase."""
 
     y: np.ndarray
-    S: np.ndarray  # (K, nv) optimizer coordinates s (pdircol.coordinates)
+    S: np.ndarray  # (K, nv) optimizer coordinates s (pdircol.model.coordinates)
     V: np.ndarray  # (K, nv) velocities (Pinocchio's v: base twist in the base frame, joints)
     U: np.ndarray  # (K, nu) joint torques
     DT: np.ndarray  # (M,) time steps

@@ -16,9 +16,9 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from ..coordinates import from_pinocchio, to_pinocchio
-from ..posture import inverse_kinematics, quasi_static_torque
-from ..robot import Robot
+from ..model.coordinates import from_pinocchio, to_pinocchio
+from ..model.posture import inverse_kinematics, quasi_static_torque
+from ..model.robot import Robot
 from .layout import Layout
 
 DEFAULT_SWING_HEIGHT = 0.05

@@ -16,17 +16,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..defaults import DERIVED, resolve
-from ..mesh import Mesh
-from ..robot import Robot
-from ..task import Task
+from ..model.robot import Robot
 from .bounds import Bounds
 from .constraints import ConstraintSet, paper_constraints
 from .costs import CostTerm, task_costs
+from .defaults import DERIVED, resolve
 from .evaluation import Evaluator
 from .guess import kinematic_guess
 from .layout import Layout
+from .mesh import Mesh
 from .sparse import Assembly, ConstraintStructure, Order
+from .task import Task
 
 
 class Transcription:
@@ -37,7 +37,7 @@ class Transcription:
     """
 
     def __init__(self, task: Task, robot: Robot, mesh: Mesh | None = None, constraints=(), costs=()):
-        """``task`` with its open options set from the robot (:func:`pdircol.defaults.resolve`); ``mesh``: knots
+        """``task`` with its open options set from the robot (:func:`pdircol.ocp.defaults.resolve`); ``mesh``: knots
         per phase and time-step bounds (default :meth:`Mesh.from_task`)."""
         task = resolve(task, robot) if any(getattr(task, k) is None for k in DERIVED) else task
         self.task, self.robot = task, robot

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ...robot import Robot
-from ...task import Task
+from ...model.robot import Robot
 from ..layout import Layout
 from ..sparse import Group
+from ..task import Task
 
 
 class ConstraintSet:

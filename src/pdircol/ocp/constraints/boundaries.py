@@ -44,7 +44,7 @@ class PositionContinuity(ConstraintSet):
 
 class ImpactVelocity(ConstraintSet):
     """The projected impact (eq. 22) where feet land: ``v+`` is the post-impact velocity of ``v-``
-    (:class:`~pdircol.dynamics.ImpactMap`); elsewhere the velocity is continuous (lift-off)."""
+    (:class:`~pdircol.model.dynamics.ImpactMap`); elsewhere the velocity is continuous (lift-off)."""
 
     name = "impact"
 

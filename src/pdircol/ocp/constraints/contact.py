@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ...friction import smoothed_cone
+from ...model.friction import smoothed_cone
 from ..sparse import Group, Order, int_columns
 from .base import ConstraintSet
 
@@ -24,7 +24,7 @@ def stance_points(layout):
 
 
 class FrictionCone(ConstraintSet):
-    """eq. 25, smoothed (:func:`pdircol.friction.smoothed_cone`), for every stance foot at every knot and interval
+    """eq. 25, smoothed (:func:`pdircol.model.friction.smoothed_cone`), for every stance foot at every knot and interval
     midpoint (the midpoint forces through ``x_c``, ``u_c``: the Hermite-Simpson chain rule)."""
 
     name = "friction"

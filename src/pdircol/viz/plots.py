@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from . import friction
+from ..model import friction
 
 
 def _mpl():
@@ -96,7 +96,7 @@ def _two_legs(robot):
 # plan figures (pdircol plot) ---------------------------------------------------------------------------------
 def _eta_dense(robot, dense: dict) -> np.ndarray:
     """|Jc qdd + Jdot_c qd| of the planned stance feet along the 250 Hz samples (paper Fig. 7)."""
-    from .projected import constraint_drift, constraint_jacobian
+    from ..model.projected import constraint_drift, constraint_jacobian
 
     t, q, v, a, contact = dense["t"], dense["q"], dense["v"], dense["a"], dense["contact"]
     out = np.zeros(len(t))
@@ -274,7 +274,7 @@ def _plot_friction(fd: _PlanFigures):
 
 def write_plots(run_dir) -> list:
     """``pdircol plot DIR``: the plan figures, with the MuJoCo track when ``DIR/track.npz`` exists."""
-    from . import rundir
+    from .. import rundir
 
     plan = rundir.read_plan(run_dir)
     d = plan.directory

@@ -1,6 +1,6 @@
 """``pdircol render DIR``: an MP4 (and a GIF) of the plan, and of its MuJoCo track beside it if there is one.
 
-The plan is replayed kinematically in the MuJoCo model of the robot (:mod:`pdircol.simulation_model`, visual
+The plan is replayed kinematically in the MuJoCo model of the robot (:mod:`pdircol.sim.mujoco_model`, visual
 meshes), rendered offscreen (EGL, else OSMesa: no display or GPU needed), with the camera following the base and
 the planned stance feet marked by red discs on the ground.
 """
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import PdircolError
+from ..errors import PdircolError
 
 # Offscreen OpenGL must be chosen before MuJoCo is imported.
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -62,8 +62,8 @@ def render_motion(run_dir, fps: int = 30, size: tuple[int, int] = (640, 480), sp
     import imageio.v2 as imageio
     import mujoco
 
-    from . import rundir
-    from .simulation_model import build_sim_model
+    from .. import rundir
+    from ..sim.mujoco_model import build_sim_model
 
     plan = rundir.read_plan(run_dir)
     d = plan.directory

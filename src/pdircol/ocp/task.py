@@ -10,9 +10,9 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .accuracy import Tolerance
-from .errors import TaskError
-from .friction import DEFAULT_FRICTION, min_normal_force
+from ..accuracy import Tolerance
+from ..errors import TaskError
+from ..model.friction import DEFAULT_FRICTION, min_normal_force
 
 INF = math.inf
 LIFTOFF_MARGIN = 1.5  # a lift-off force bound this far above the cone's smallest normal force
@@ -28,7 +28,7 @@ class Task:
     robot: str
     feet: list[str]
     contacts: list[tuple[bool, ...]]
-    knots: list[int] | None = None  # first mesh: knots per phase, both ends included (None: pdircol.defaults)
+    knots: list[int] | None = None  # first mesh: knots per phase, both ends included (None: pdircol.ocp.defaults)
     goal: dict[str, tuple[float, float]] = field(default_factory=dict)
     equilibrium: bool = False  # end in static equilibrium: also zero base acceleration at the final knot
     standing: list[float] | None = None
@@ -39,7 +39,7 @@ class Task:
     touchdown_speed: float | None = None  # max horizontal speed of a landing foot just before impact (m/s); inf: off
     switch_dt: tuple[float, float] | None = None  # bounds on the first/last step of such phases (lift-off, landing)
     total_time: tuple[float, float] = (0.01, INF)
-    # None: derived from the robot and the contact sequence (pdircol.defaults.resolve)
+    # None: derived from the robot and the contact sequence (pdircol.ocp.defaults.resolve)
     phase_duration: tuple[float, float] | None = None
     flight_duration: tuple[float, float] | None = None
     guard_tolerance: float = 5e-4  # eq. 18
@@ -55,7 +55,7 @@ class Task:
     solver: dict = field(default_factory=dict)
     guess: dict = field(default_factory=dict)
     accuracy: Tolerance = field(default_factory=Tolerance)
-    derived: tuple[str, ...] = ()  # the options set by pdircol.defaults, not by the task file
+    derived: tuple[str, ...] = ()  # the options set by pdircol.ocp.defaults, not by the task file
     path: str | None = None
 
     @property
@@ -178,7 +178,7 @@ def parse_task(doc: dict, path: str | None = None) -> Task:
         accuracy=_accuracy(_table(doc, "accuracy")), **kw,
     )  # fmt: skip
     if all(getattr(task, k) is not None for k in ("knots", "phase_duration", "flight_duration", "liftoff_force")):
-        check_feasibility(task)  # else once the defaults are known (pdircol.defaults.resolve)
+        check_feasibility(task)  # else once the defaults are known (pdircol.ocp.defaults.resolve)
     return task
 
 
@@ -231,7 +231,7 @@ def _parse_phases(phases: dict, nfeet: int):
             raise TaskError("phases.nodes", "every phase needs at least 2 nodes (one interval)")
         knots = list(nodes)
     elif nodes is None:
-        knots = None  # derived from the contact sequence (pdircol.defaults)
+        knots = None  # derived from the contact sequence (pdircol.ocp.defaults)
     else:
         raise TaskError("phases.nodes", "give the total number of nodes (integer) or one count per phase")
     uniform = phases.get("uniform_dt", False)

@@ -1,4 +1,4 @@
-"""A MuJoCo model built at run time from a pdircol :class:`~pdircol.robot.Robot` (no hand-written XML per robot).
+"""A MuJoCo model built at run time from a pdircol :class:`~pdircol.model.robot.Robot` (no hand-written XML per robot).
 
 The kinematic tree (bodies, joint axes, joint limits) is read from the robot's URDF with ``mujoco.MjSpec``;
 everything that must agree with the Pinocchio model the planner uses is then overwritten from Pinocchio:
@@ -38,8 +38,8 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
-from . import meshes
-from .robot import Robot
+from ..model import meshes
+from ..model.robot import Robot
 
 # Contact parameters of the feet and the floor (identical on both, so MuJoCo's mixing rules do not matter).
 # solimp d0 = 0.99 rather than MuJoCo's usual 0.9-0.95: at first touch (penetration 0) a soft contact only

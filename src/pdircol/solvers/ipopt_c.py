@@ -1,5 +1,5 @@
 """A minimal ctypes binding of IPOPT's C interface (``IpStdCInterface.h``, IPOPT 3.14), a drop-in for the part of
-``cyipopt.Problem`` that :mod:`pdircol.solver` uses.
+``cyipopt.Problem`` that :mod:`pdircol.solvers.ipopt` uses.
 
 Why: cyipopt copies every callback result into IPOPT's buffers with an element-by-element Python loop, which for
 the ~10^5 Jacobian nonzeros of our NLPs costs as much as computing the Jacobian. Here every copy is one numpy
@@ -264,7 +264,7 @@ class Problem:
     def __init__(self, n, m, problem_obj=None, lb=None, ub=None, cl=None, cu=None):
         lib = _library()
         if lib is None:
-            raise RuntimeError("IPOPT shared library not found (see pdircol.ipopt_c.find_library)")
+            raise RuntimeError("IPOPT shared library not found (see pdircol.solvers.ipopt_c.find_library)")
         self._lib = lib
         n, m = int(n), int(m)
         if n <= 0 or m < 0:
@@ -323,7 +323,7 @@ class Problem:
         a number if IPOPT declares the option a Number), a ``float`` for numbers."""
         key = keyword.encode() if isinstance(keyword, str) else bytes(keyword)
         if key == b"hessian_approximation" and val not in ("limited-memory", b"limited-memory"):
-            raise ValueError("pdircol.ipopt_c supports hessian_approximation=limited-memory only")
+            raise ValueError("pdircol.solvers.ipopt_c supports hessian_approximation=limited-memory only")
         lib = self._lib
         if isinstance(val, str | bytes):
             ok = lib.AddIpoptStrOption(self._nlp, key, val.encode() if isinstance(val, str) else val)

@@ -1,7 +1,7 @@
 """Execute a plan in MuJoCo under the whole-body controller, and measure how well it is tracked.
 
 The simulator shares no dynamics code with the planner: MuJoCo's soft contacts, its own integrator, and a
-model built from the same URDF (:mod:`pdircol.simulation_model`). The plan is run from its initial state and
+model built from the same URDF (:mod:`pdircol.sim.mujoco_model`). The plan is run from its initial state and
 the final posture is then held for ``hold`` seconds. Physics and the joint PD run at 1 kHz, the
 feedback-linearization loop at 250 Hz (paper Fig. 2).
 """
@@ -16,11 +16,11 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
-from . import rundir
-from .controller import CONTROL_RATE_HZ, PD_RATE_HZ, Gains, PlanReference, WholeBodyController
-from .errors import PdircolError
-from .robot import Robot
-from .simulation_model import SIM_FRICTION, build_sim_model
+from .. import rundir
+from ..control.controller import CONTROL_RATE_HZ, PD_RATE_HZ, Gains, PlanReference, WholeBodyController
+from ..errors import PdircolError
+from ..model.robot import Robot
+from .mujoco_model import SIM_FRICTION, build_sim_model
 
 AXES = {"x": 0, "y": 1, "z": 2}
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from .errors import TaskError
+from ..errors import TaskError
 
 
 @dataclass
@@ -98,7 +98,7 @@ class Robot:
     @property
     def leg_height(self) -> float:
         """Mean height of the hips above the feet at the standing configuration (m): the length scale of the
-        task defaults (:mod:`pdircol.defaults`)."""
+        task defaults (:mod:`pdircol.ocp.defaults`)."""
         d = self.model.createData()
         pin.framesForwardKinematics(self.model, d, self.q_stand)
         return float(np.mean([d.oMi[h].translation[2] - d.oMf[f].translation[2]

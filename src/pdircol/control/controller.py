@@ -21,8 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from .projected import constraint_jacobian, mass_matrix, projector, selection_matrix
-from .robot import Robot
+from ..model.projected import constraint_jacobian, mass_matrix, projector, selection_matrix
+from ..model.robot import Robot
 
 CONTROL_RATE_HZ = 250.0
 PD_RATE_HZ = 1000.0

@@ -1,10 +1,10 @@
 """Fast phase dynamics with analytical derivatives, for the NLP.
 
 For one contact set, ``f(x, u) = [K(s) v, qdd(s, v, tau)]`` (paper eq. 1, 13, 15-16) in optimizer coordinates
-``x = [s, v]`` (see :mod:`pdircol.coordinates`). ``qdd`` and the contact forces ``lambda`` (eq. 24) are the
+``x = [s, v]`` (see :mod:`pdircol.model.coordinates`). ``qdd`` and the contact forces ``lambda`` (eq. 24) are the
 unique constraint-consistent acceleration and forces of the stance set: the projected dynamics eq. 13 and
 the KKT system of Pinocchio's ``constraintDynamics`` give the same answer on the constraint manifold
-(:mod:`pdircol.projected` is the explicit reference, and the tests compare the two to 1e-9). Pinocchio's
+(:mod:`pdircol.model.projected` is the explicit reference, and the tests compare the two to 1e-9). Pinocchio's
 version comes with analytical derivatives (``computeConstraintDynamicsDerivatives``) at about 25 us per call for
 HyQ, which is what makes the NLP fast; the impact map eq. 22 likewise uses ``impulseDynamics`` and
 ``computeImpulseDynamicsDerivatives``.
@@ -138,7 +138,7 @@ class ImpactMap:
         """Returns ``v+`` and, with derivatives, ``dv+/ds`` and ``dv+/dv-``.
 
         If the caller has them already: the base's ``(6, 6)`` ``Kinv`` at ``s``
-        (:func:`~pdircol.coordinates.base_rates`) and Pinocchio's configuration ``q``.
+        (:func:`~pdircol.model.coordinates.base_rates`) and Pinocchio's configuration ``q``.
         """
         r, cs = self.robot, self.cs
         q = to_pinocchio_batch(s[None])[0] if q is None else q
@@ -184,7 +184,7 @@ class FootKinematics:
 
         ``velocity_derivatives``: optional bool ``(n, nfeet)``, where ``dvel/ds`` is needed (the costly part);
         elsewhere it is NaN. If the caller has them already: ``q = to_pinocchio_batch(S)`` and the base's
-        ``Kinv (n, 6, 6)`` (:func:`~pdircol.coordinates.base_rates`).
+        ``Kinv (n, 6, 6)`` (:func:`~pdircol.model.coordinates.base_rates`).
         """
         r, d, m = self.robot, self.data, self.robot.model
         n, nf, nv = S.shape[0], r.nfeet, r.nv

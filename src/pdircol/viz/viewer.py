@@ -3,7 +3,7 @@
 Everything the page needs is embedded: the robot's visual meshes (decimated, in their geometry frames),
 the world placement of every visual geometry object at every displayed frame (computed here with
 Pinocchio), the contact flags and ground reaction forces of the plan and, when ``DIR/track.npz`` exists,
-the MuJoCo-tracked motion as a second, semi-transparent robot. The page (``pdircol/web/player.html``: HTML, JS
+the MuJoCo-tracked motion as a second, semi-transparent robot. The page (``pdircol/viz/web/player.html``: HTML, JS
 and GLSL, with ``__TITLE__`` and ``__DATA__`` filled in here) renders with a small WebGL2 program of its own (no
 library, no network access, no server).
 
@@ -23,8 +23,9 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from . import meshes, rundir
-from .errors import PdircolError
+from .. import rundir
+from ..errors import PdircolError
+from ..model import meshes
 
 DEFAULT_GREY = (0.7, 0.7, 0.69, 1.0)
 TRACK_COLOR = (0.2, 0.4, 0.95, 0.35)
@@ -242,7 +243,7 @@ def write_viewer(run_dir, fps: float = 50, max_triangles: int = 60000) -> Path:
         "triangles": int(n_tris),
     }
     text = json.dumps(payload, separators=(",", ":")).replace("</", "<\\/")
-    page = resources.files("pdircol").joinpath("web", "player.html").read_text(encoding="utf-8")
+    page = resources.files("pdircol.viz").joinpath("web", "player.html").read_text(encoding="utf-8")
     out = d / "motion.html"
     rundir.write_text(out, page.replace("__TITLE__", _html_escape(payload["title"])).replace("__DATA__", text))
     return out

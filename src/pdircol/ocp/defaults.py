@@ -29,8 +29,8 @@ import math
 
 import numpy as np
 
-from .friction import DEFAULT_FRICTION, min_normal_force
-from .robot import Robot
+from ..model.friction import DEFAULT_FRICTION, min_normal_force
+from ..model.robot import Robot
 from .task import Task, check_feasibility
 
 PHASE_DURATION_T = 0.5  # x T

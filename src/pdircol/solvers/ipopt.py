@@ -12,8 +12,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..ocp.transcription import Transcription
 from . import ipopt_c
-from .ocp.transcription import Transcription
 
 DEFAULT_OPTIONS = {
     "tol": 1e-6,
@@ -161,7 +161,7 @@ def solve(tr: Transcription, y0: np.ndarray | None = None, options: dict | None 
     cb = _Problem(tr, y0, progress)
     opts = dict(DEFAULT_OPTIONS)
     opts.update(options or {})
-    # pdircol.ipopt_c.Problem (memcpy copies of the callback results) unless PDIRCOL_IPOPT=cyipopt or no libipopt
+    # ipopt_c.Problem (memcpy copies of the callback results) unless PDIRCOL_IPOPT=cyipopt or no libipopt
     nlp = ipopt_c.problem_class()(n=tr.n, m=cb.m, problem_obj=cb, lb=tr.lb / cb.scale, ub=tr.ub / cb.scale,
                           cl=cb.cl, cu=cb.cu)  # fmt: skip
     cb.problem = nlp

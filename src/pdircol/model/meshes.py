@@ -1,5 +1,5 @@
-"""Triangle meshes of a robot's geometry, shared by the simulator's STL export (:mod:`pdircol.simulation_model`) and
-the 3D viewer (:mod:`pdircol.viewer`): Pinocchio/coal shapes as triangles, a stick-figure fallback, decimation
+"""Triangle meshes of a robot's geometry, shared by the simulator's STL export (:mod:`pdircol.sim.mujoco_model`) and
+the 3D viewer (:mod:`pdircol.viz.viewer`): Pinocchio/coal shapes as triangles, a stick-figure fallback, decimation
 and binary STL."""
 
 from __future__ import annotations

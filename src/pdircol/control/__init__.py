@@ -1,0 +1,1 @@
+"""The whole-body feedback-linearization controller (paper section V), simulator-free."""
