@@ -20,6 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from .model.coordinates import base_rotation
+
 DEFAULT_POSITION = 2e-3  # m, base and feet
 DEFAULT_VELOCITY = 0.03  # m/s, base and feet, linear
 DEFAULT_JOINT_VELOCITY = 0.3  # rad/s
@@ -76,7 +78,7 @@ def _intervals(traj) -> np.ndarray:
 
 
 def _base_world_velocity(q, v):
-    return pin.Quaternion(q[3:7]).normalized().toRotationMatrix() @ v[:3]
+    return base_rotation(q) @ v[:3]
 
 
 def _miss(robot, q, v, qp, vp):
@@ -153,7 +155,7 @@ def quadrature_errors(traj) -> IntervalErrors:
         es, ev = err[row, :nv].copy(), err[row, nv:]
         base = float(np.linalg.norm(es[:3]))  # world position
         es[:6] = np.abs(Kinv[row]) @ es[:6]  # to Pinocchio's tangent (bounds the absolute values)
-        R = pin.Quaternion(traj.q[k][3:7]).normalized().toRotationMatrix()
+        R = base_rotation(traj.q[k])
         Ja = np.abs(J)
         out[row, 0] = max(base, float(np.linalg.norm(Ja @ es, axis=1).max()))
         out[row, 1] = max(float(np.linalg.norm(np.abs(R) @ ev[:3])), float(np.linalg.norm(Ja @ ev, axis=1).max()))

@@ -18,10 +18,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import pinocchio as pin
 
 from .accuracy import IntervalErrors, rollout_errors
-from .model.coordinates import from_pinocchio
+from .model.coordinates import base_rpy, from_pinocchio
 from .model.robot import Robot, load_robot
 from .ocp.defaults import limits_used, resolve
 from .ocp.mesh import Mesh, refine
@@ -238,7 +237,7 @@ def solve_accurately(task: Task, robot: Robot, tr: Transcription, y0, options: d
 def make_report(task: Task, res: SolveResult, traj: Trajectory, checks: dict, extra: dict | None = None) -> dict:
     r = traj.robot
     qf = traj.q[-1]
-    rpy = pin.rpy.matrixToRpy(pin.Quaternion(qf[3:7]).normalized().toRotationMatrix())
+    rpy = base_rpy(qf)
     p0 = r.foot_positions(traj.q[0])
     pf = r.foot_positions(qf)
     report = {

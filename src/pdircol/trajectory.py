@@ -132,15 +132,11 @@ class Trajectory:
         S, F, lam = self.knot_rates()
         nv = r.nv
 
-        def eta(q, v, a, mask):
-            if not any(mask):
-                return 0.0
-            Jc = projected.constraint_jacobian(r, q, mask)
-            return float(np.max(np.abs(Jc @ a + projected.constraint_drift(r, q, v, mask))))
-
-        eta_nodes = max(eta(self.q[k], self.v[k], F[k, nv:], self.contacts[self.phase[k]]) for k in range(len(self.t)))
+        eta = projected.eta
+        eta_nodes = max(eta(r, self.q[k], self.v[k], F[k, nv:], self.contacts[self.phase[k]])
+                        for k in range(len(self.t)))  # fmt: skip
         eta_dense = max(
-            eta(dense["q"][i], dense["v"][i], dense["a"][i], self.contacts[dense["phase"][i]])
+            eta(r, dense["q"][i], dense["v"][i], dense["a"][i], self.contacts[dense["phase"][i]])
             for i in range(len(dense["t"]))
         )
         speed, drift, margin = 0.0, 0.0, np.inf

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from ..model.coordinates import base_rotation
 from ..model.projected import constraint_jacobian, mass_matrix, projector, selection_matrix
 from ..model.robot import Robot
 
@@ -95,8 +96,7 @@ class PlanReference:
 
 def base_error(q: np.ndarray, v: np.ndarray, q_ref: np.ndarray, v_ref: np.ndarray):
     """World-frame base errors ``e = [p* - p, log(R* R^T)]`` and ``de`` (6,), see the module docstring."""
-    R = pin.Quaternion(q[3:7]).normalized().toRotationMatrix()
-    R_ref = pin.Quaternion(q_ref[3:7]).normalized().toRotationMatrix()
+    R, R_ref = base_rotation(q), base_rotation(q_ref)
     e = np.concatenate([q_ref[:3] - q[:3], pin.log3(R_ref @ R.T)])
     de = np.concatenate([R_ref @ v_ref[:3] - R @ v[:3], R_ref @ v_ref[3:6] - R @ v[3:6]])
     return e, de, R

@@ -41,10 +41,19 @@ def to_pinocchio_batch(S: np.ndarray) -> np.ndarray:
     return Q
 
 
+def base_rotation(q: np.ndarray) -> np.ndarray:
+    """The base orientation ``R`` (world from base) of a Pinocchio configuration (quaternion normalized)."""
+    return pin.Quaternion(np.asarray(q[3:7], dtype=float)).normalized().toRotationMatrix()
+
+
+def base_rpy(q: np.ndarray) -> np.ndarray:
+    """Roll, pitch, yaw (rad, ``R = Rz(y) Ry(p) Rx(r)``) of the base of a Pinocchio configuration."""
+    return pin.rpy.matrixToRpy(base_rotation(q))
+
+
 def from_pinocchio(q: np.ndarray) -> np.ndarray:
     """Pinocchio ``q`` -> ``[p rpy joints]`` (rpy in (-pi, pi])."""
-    R = pin.Quaternion(np.asarray(q[3:7])).normalized().toRotationMatrix()
-    return np.concatenate([q[:3], pin.rpy.matrixToRpy(R), q[7:]])
+    return np.concatenate([q[:3], base_rpy(q), q[7:]])
 
 
 def base_rates(rpy: np.ndarray, v_base: np.ndarray | None = None):

@@ -8,6 +8,7 @@ import numpy as np
 import pinocchio as pin
 
 from .coordinates import to_pinocchio
+from .projected import constraint_jacobian
 
 IK_ITERATIONS = 30
 IK_DAMPING = 1e-6
@@ -16,18 +17,13 @@ IK_POSTURE_WEIGHT = 1e-3
 
 def inverse_kinematics(robot, base_s: np.ndarray, targets: np.ndarray, q_joints0: np.ndarray) -> np.ndarray:
     """Joint angles putting the feet at ``targets (nfeet, 3)`` for a fixed base pose (damped least squares)."""
-    model, data = robot.model, robot.data
     q = to_pinocchio(np.concatenate([base_s, q_joints0]))
     nu = robot.nu
     for _ in range(IK_ITERATIONS):
-        pin.computeJointJacobians(model, data, q)
-        pin.updateFramePlacements(model, data)
-        err = np.concatenate([targets[j] - data.oMf[f].translation for j, f in enumerate(robot.foot_ids)])
+        err = (targets - robot.foot_positions(q)).ravel()
         if np.max(np.abs(err)) < 1e-6:
             break
-        J = np.vstack(
-            [pin.getFrameJacobian(model, data, f, pin.LOCAL_WORLD_ALIGNED)[:3, 6:] for f in robot.foot_ids]
-        )
+        J = constraint_jacobian(robot, q, [True] * robot.nfeet)[:, 6:]
         post = IK_POSTURE_WEIGHT * (robot.q_stand[7:] - q[7:])
         H = J.T @ J + (IK_DAMPING + IK_POSTURE_WEIGHT) * np.eye(nu)
         dq = np.linalg.solve(H, J.T @ err + IK_POSTURE_WEIGHT * post)
@@ -40,15 +36,7 @@ def quasi_static_torque(robot, q: np.ndarray, mask) -> np.ndarray:
     g = pin.computeGeneralizedGravity(robot.model, robot.data, q)
     if not any(mask):
         return g[6:].copy()
-    pin.computeJointJacobians(robot.model, robot.data, q)
-    pin.updateFramePlacements(robot.model, robot.data)
-    Jc = np.vstack(
-        [
-            pin.getFrameJacobian(robot.model, robot.data, f, pin.LOCAL_WORLD_ALIGNED)[:3]
-            for f, m in zip(robot.foot_ids, mask, strict=True)
-            if m
-        ]
-    )
+    Jc = constraint_jacobian(robot, q, mask)
     S_T = np.vstack([np.zeros((6, robot.nu)), np.eye(robot.nu)])
     A = np.hstack([S_T, Jc.T])
     x = np.linalg.lstsq(A, g, rcond=None)[0]

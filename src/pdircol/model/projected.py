@@ -71,6 +71,14 @@ def constraint_jacobian_rate(r: Robot, q: np.ndarray, v: np.ndarray, mask) -> np
     return np.vstack(rows) if rows else np.zeros((0, r.nv))
 
 
+def eta(r: Robot, q: np.ndarray, v: np.ndarray, qdd: np.ndarray, mask) -> float:
+    """The acceleration-constraint violation ``max |Jc qdd + Jdot_c qd|`` of the stance feet (paper Fig. 7);
+    0 without stance feet."""
+    if not any(mask):
+        return 0.0
+    return float(np.max(np.abs(constraint_jacobian(r, q, mask) @ qdd + constraint_drift(r, q, v, mask))))
+
+
 def constraint_drift(r: Robot, q: np.ndarray, v: np.ndarray, mask) -> np.ndarray:
     """``Jdot_c qd`` of eq. 8, shape (3k,): classical acceleration of the stance feet at ``qdd = 0``."""
     ids = _stance_ids(r, mask)

@@ -39,6 +39,7 @@ import numpy as np
 import pinocchio as pin
 
 from ..model import meshes
+from ..model.coordinates import base_rotation
 from ..model.robot import Robot
 
 # Contact parameters of the feet and the floor (identical on both, so MuJoCo's mixing rules do not matter).
@@ -120,7 +121,7 @@ class SimModel:
         nv = self.model.nv
         T = np.zeros((nv, nv))
         b = self.root_dof_adr
-        R = pin.Quaternion(q[3:7] / np.linalg.norm(q[3:7])).toRotationMatrix()
+        R = base_rotation(q)
         T[0:3, b : b + 3] = R.T
         T[3:6, b + 3 : b + 6] = np.eye(3)
         T[6 + np.arange(len(self.dof_adr)), self.dof_adr] = 1.0

@@ -19,6 +19,7 @@ import pinocchio as pin
 from .. import rundir
 from ..control.controller import CONTROL_RATE_HZ, PD_RATE_HZ, Gains, PlanReference, WholeBodyController
 from ..errors import PdircolError
+from ..model.coordinates import base_rotation
 from ..model.robot import Robot
 from .mujoco_model import SIM_FRICTION, build_sim_model
 
@@ -76,13 +77,12 @@ class TrackLog:
 
 
 def _tilt_deg(q) -> float:
-    R = pin.Quaternion(q[3:7]).normalized().toRotationMatrix()
+    R = base_rotation(q)
     return float(np.degrees(np.arccos(np.clip(R[2, 2], -1.0, 1.0))))
 
 
 def _rot_err_deg(q, q_ref) -> float:
-    R = pin.Quaternion(q[3:7]).normalized().toRotationMatrix()
-    R_ref = pin.Quaternion(q_ref[3:7]).normalized().toRotationMatrix()
+    R, R_ref = base_rotation(q), base_rotation(q_ref)
     return float(np.degrees(np.linalg.norm(pin.log3(R_ref.T @ R))))
 
 
@@ -93,7 +93,7 @@ def _estimate(q, v, noise: float, rng):
     qm, vm = q.copy(), v.copy()
     qm[:3] += rng.normal(0, noise, 3)
     dR = pin.exp3(rng.normal(0, noise, 3))
-    qm[3:7] = pin.Quaternion(pin.Quaternion(q[3:7]).toRotationMatrix() @ dR).coeffs()
+    qm[3:7] = pin.Quaternion(base_rotation(q) @ dR).coeffs()
     vm[:6] += rng.normal(0, 10 * noise, 6)
     return qm, vm
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import pinocchio as pin
 
 from ..model import friction
+from ..model.coordinates import base_rpy
 
 
 def _mpl():
@@ -20,7 +20,7 @@ def _mpl():
 
 
 def _rpy_deg(Q: np.ndarray) -> np.ndarray:
-    out = np.array([pin.rpy.matrixToRpy(pin.Quaternion(q[3:7]).normalized().toRotationMatrix()) for q in Q])
+    out = np.array([base_rpy(q) for q in Q])
     return np.degrees(np.unwrap(out, axis=0))
 
 
@@ -96,15 +96,10 @@ def _two_legs(robot):
 # plan figures (pdircol plot) ---------------------------------------------------------------------------------
 def _eta_dense(robot, dense: dict) -> np.ndarray:
     """|Jc qdd + Jdot_c qd| of the planned stance feet along the 250 Hz samples (paper Fig. 7)."""
-    from ..model.projected import constraint_drift, constraint_jacobian
+    from ..model.projected import eta
 
-    t, q, v, a, contact = dense["t"], dense["q"], dense["v"], dense["a"], dense["contact"]
-    out = np.zeros(len(t))
-    for i in range(len(t)):
-        if contact[i].any():
-            Jc = constraint_jacobian(robot, q[i], contact[i])
-            out[i] = np.max(np.abs(Jc @ a[i] + constraint_drift(robot, q[i], v[i], contact[i])))
-    return out
+    q, v, a, contact = dense["q"], dense["v"], dense["a"], dense["contact"]
+    return np.array([eta(robot, q[i], v[i], a[i], contact[i]) for i in range(len(q))])
 
 
 COLOUR_NAMES = ["blue", "orange", "green", "red", "purple", "brown", "pink", "grey", "olive", "cyan"]
