@@ -92,7 +92,7 @@ def test_coarse_task_refines_to_the_tolerance(coarse_jump):
     assert res.report["iterations"] == sum(r["iterations"] for r in rounds)
     assert res.report["solve_time_s"] == pytest.approx(sum(r["solve_time_s"] for r in rounds))
     # the final plan's own rollout (an independent recomputation) meets the tolerance everywhere
-    e = res.trajectory.rollout_errors()
+    e = rollout_errors(res.trajectory).worst()
     tol = Tolerance()
     assert e["position_m"] <= tol.position and e["linear_velocity_m_s"] <= tol.velocity
     assert e["joint_velocity_rad_s"] <= tol.joint_velocity

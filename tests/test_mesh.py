@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from pdircol.ocp.mesh import MAX_PIECES, Mesh, pieces, refine
+from pdircol.ocp.spline import hermite
 from pdircol.ocp.task import load_task
 from pdircol.planner import build
-from pdircol.trajectory import hermite
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from pdircol.accuracy import rollout_errors
 from pdircol.planner import plan, verify
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,7 +45,7 @@ def test_jump_converges_and_is_constraint_consistent(jump):
 def test_jump_is_executable_by_the_constrained_dynamics(jump):
     """Integrating Pinocchio's constrained dynamics with the plan's torques reaches every next knot."""
     res, _ = jump
-    err = res.trajectory.rollout_errors(substeps=20)
+    err = rollout_errors(res.trajectory, substeps=20).worst()
     assert err["position_m"] <= 5e-3
     assert err["linear_velocity_m_s"] <= 0.05
 

@@ -130,7 +130,7 @@ def quadrature_errors(traj) -> IntervalErrors:
     quarter points, the residual ``r`` being 0 at both knots and at the midpoint), mapped to the same physical
     quantities as :func:`rollout_errors` through the left knot's foot Jacobians."""
     from .model.coordinates import base_rates
-    from .trajectory import hermite
+    from .ocp.spline import hermite
 
     r = traj.robot
     nv = r.nv

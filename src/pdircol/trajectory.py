@@ -16,6 +16,7 @@ from .model import friction, projected
 from .model.coordinates import from_pinocchio, to_pinocchio
 from .model.dynamics import PhaseDynamics
 from .model.robot import Robot
+from .ocp.spline import hermite
 
 DENSE_RATE_HZ = 250.0
 
@@ -180,20 +181,6 @@ class Trajectory:
             prev = on
         return n
 
-    def rollout_errors(self, substeps: int = 20, per_interval: bool = False) -> dict:
-        """Executability (:func:`pdircol.accuracy.rollout_errors`): the worst miss over all intervals when
-        Pinocchio's constrained dynamics are integrated from each knot to the next with the plan's torques; with
-        ``per_interval`` also ``intervals``, a list of ``(knot, position_m, linear_velocity_m_s,
-        joint_velocity_rad_s)``."""
-        from .accuracy import rollout_errors
-
-        e = rollout_errors(self, substeps)
-        out = e.worst()
-        if per_interval:
-            rows = zip(e.knot, e.position, e.velocity, e.joint_velocity, strict=True)
-            out["intervals"] = [(int(k), float(a), float(b), float(c)) for k, a, b, c in rows]
-        return out
-
     # files ------------------------------------------------------------------------------------------
     def save(self, directory, dense: dict | None = None, robot_spec: str | None = None, mesh=None) -> dict:
         """Write ``trajectory.npz`` and ``trajectory.csv`` into ``directory`` (:func:`pdircol.rundir.write_plan`);
@@ -202,14 +189,3 @@ class Trajectory:
         knots = {"t": self.t, "q": self.q, "v": self.v, "tau": self.tau, "contact": self.contact, "phase": self.phase}
         rundir.write_plan(directory, self.robot, knots, dense, robot_spec or self.robot.name, mesh)
         return dense
-
-
-def hermite(x_l, f_l, x_r, f_r, h, s, slope: bool = False):
-    """The cubic Hermite spline of the collocation (matches ``x`` and ``f`` at both knots) at the fraction ``s`` of
-    intervals of length ``h`` (arrays broadcast); with ``slope`` also its time derivative."""
-    s2, s3 = s * s, s * s * s
-    x = (2 * s3 - 3 * s2 + 1) * x_l + (s3 - 2 * s2 + s) * h * f_l + (3 * s2 - 2 * s3) * x_r + (s3 - s2) * h * f_r
-    if not slope:
-        return x
-    dx = (6 * s2 - 6 * s) * (x_l - x_r) / h + (3 * s2 - 4 * s + 1) * f_l + (3 * s2 - 2 * s) * f_r
-    return x, dx

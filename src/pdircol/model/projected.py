@@ -24,11 +24,13 @@ reference (and gives the controller ``P`` and ``M``).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
 
-from .robot import Robot
+if TYPE_CHECKING:
+    from .robot import Robot
 
 RCOND = 1e-10
 """Singular values below ``RCOND * s_max`` count as zero (rank-deficient ``Jc``, e.g. coincident contacts)."""

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..trajectory import hermite
+from .spline import hermite
 
 # Halving an interval divided its local error by about 2^2.5 on the minimal tasks (Hermite-Simpson is 4th order for
 # a fixed trajectory, but the optimizer re-plans the motion on the finer mesh); split so that the predicted error
