@@ -44,7 +44,7 @@ def test_refine_keeps_old_knots_and_puts_new_ones_on_the_spline(solved):
     ratio = np.zeros(lay.n_intervals)
     split = [1, lay.phase_intervals[1][0], lay.phase_intervals[1][-1]]
     ratio[split] = [3.0, 30.0, 3.0]
-    mesh, y2 = refine(tr, y, ratio)
+    mesh, y2 = refine(tr.mesh, lay, y, tr.state_rates(y), ratio, tr.task.uniform_dt)
     n = pieces(ratio, lay.phase_intervals, tr.task.uniform_dt)
     assert mesh.n_intervals == lay.n_intervals + int((n - 1).sum())
     S, V, U, DT = tr.split(y)

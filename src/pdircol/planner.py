@@ -212,7 +212,7 @@ def solve_accurately(task: Task, robot: Robot, tr: Transcription, y0, options: d
         if not res.converged or ratio.max(initial=0.0) <= 1.0 or len(rounds) > tol.max_rounds:
             break
         t_build = time.perf_counter()
-        mesh, y_next = refine(tr, res.y, ratio)
+        mesh, y_next = refine(tr.mesh, tr.layout, res.y, tr.state_rates(res.y), ratio, task.uniform_dt)
         split = int(np.sum(ratio > 1.0))
         tr_next = tr.with_mesh(mesh)
         res_next = solve(tr_next, y0=y_next, options=REFINE_START_OPTIONS | options, progress=progress,

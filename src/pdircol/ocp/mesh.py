@@ -78,19 +78,18 @@ def pieces(ratio: np.ndarray, phase_intervals, uniform: bool) -> np.ndarray:
     return n
 
 
-def refine(tr, y: np.ndarray, ratio: np.ndarray) -> tuple[Mesh, np.ndarray]:
-    """Split the intervals of ``tr``'s mesh with ``ratio > 1`` and move the solution ``y`` onto the new mesh.
+def refine(mesh: Mesh, lay, y: np.ndarray, F: np.ndarray, ratio: np.ndarray, uniform_dt: bool = False
+           ) -> tuple[Mesh, np.ndarray]:  # fmt: skip
+    """Split the intervals of ``mesh`` (variables laid out by ``lay``, a :class:`~pdircol.ocp.layout.Layout`) with
+    ``ratio > 1`` and move the solution ``y`` (state rates ``F (K, nx)`` at its knots) onto the new mesh.
 
     Returns the new mesh and the warm start on it: old knots unchanged, new knots on the Hermite spline of their
     interval (the state the collocation itself assumes there), torques interpolated linearly, each piece's step the
     parent's share.
     """
-    mesh = tr.mesh
-    lay = tr.layout
-    n = pieces(ratio, lay.phase_intervals, tr.task.uniform_dt)
-    S, V, U, DT = tr.split(y)
+    n = pieces(ratio, lay.phase_intervals, uniform_dt)
+    S, V, U, DT = lay.split(y)
     X = np.concatenate([S, V], axis=1)
-    F = tr.state_rates(y)
     W, dts, lo, hi, knots = [], [], [], [], []
     for p, ks in enumerate(lay.phase_knots):
         W.append(np.concatenate([X[ks[0]], U[ks[0]]]))

@@ -28,10 +28,7 @@ linear velocity is in the world frame, its angular velocity in the body frame. H
 
 from __future__ import annotations
 
-import os
-import re
 import warnings
-import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 
 import mujoco
@@ -41,22 +38,8 @@ import pinocchio as pin
 from ..model import meshes
 from ..model.coordinates import base_rotation
 from ..model.robot import Robot
+from .spec import build_spec
 
-# Contact parameters of the feet and the floor (identical on both, so MuJoCo's mixing rules do not matter).
-# solimp d0 = 0.99 rather than MuJoCo's usual 0.9-0.95: at first touch (penetration 0) a soft contact only
-# removes d0 of the feet's constraint-violating acceleration, and HyQ's light legs driven by the standing
-# torques have free accelerations of ~2500 rad/s^2. The residual (1 - d0) kicks the robot off the standing
-# equilibrium, which is open-loop unstable under constant torques (Pinocchio's pinned-feet linearisation has
-# six real eigenvalues up to +5.7 1/s): with d0 = 0.95 the base drifts 6 mm in 1 s, with 0.99 about 1 mm.
-_SOLIMP = (0.99, 0.999, 0.001, 0.5, 2.0)
-# Floor margin: the foot spheres touch the floor at round-off distance (+-1e-14) at q_stand; a 1 um margin makes
-# MuJoCo report all those contacts from the first step (with margin 0 only some are, and the others' legs
-# accelerate freely for a step). It shifts the resting height by at most 1 um.
-_FLOOR_MARGIN = 1e-6
-# MuJoCo's STL reader refuses files with more faces (e.g. Go1's trunk has 351k): those meshes are decimated.
-_MAX_STL_FACES = 200_000
-# Fallback foot sphere (a robot whose collision model has no sphere at a foot frame).
-_DEFAULT_FOOT_RADIUS = 0.02
 # The simulated feet/floor friction coefficient (a property of the simulated world, not the planner's cone mu): a
 # rubber foot on a floor. `pdircol track --friction` changes it.
 SIM_FRICTION = 1.0
@@ -148,248 +131,6 @@ class SimModel:
         data.ctrl[self.act_of_joint] = np.asarray(tau, dtype=float)
 
 
-# --------------------------------------------------------------------------------------------------------
-# model construction
-
-
-def _urdf_without_geometry(urdf_path: str) -> str:
-    """The URDF text with its visual/collision elements and any ``<mujoco>`` extension removed."""
-    root = ET.parse(urdf_path).getroot()
-    for parent in root.iter():
-        for child in list(parent):
-            if child.tag in ("visual", "collision", "mujoco"):
-                parent.remove(child)
-    # Compiler options must be given to the URDF parser itself; the rest is set on the spec below.
-    ext = ET.SubElement(root, "mujoco")
-    ET.SubElement(
-        ext,
-        "compiler",
-        {"discardvisual": "false", "fusestatic": "false", "inertiafromgeom": "false", "angle": "radian"},
-    )
-    return ET.tostring(root, encoding="unicode")
-
-
-def _set_inertia(body: mujoco.MjsBody, inertia: pin.Inertia | None, scale: float) -> None:
-    body.explicitinertial = True
-    if inertia is None or inertia.mass <= 0.0:
-        body.mass = 0.0
-        body.ipos = np.zeros(3)
-        body.iquat = np.array([1.0, 0.0, 0.0, 0.0])
-        body.inertia = np.zeros(3)
-        body.fullinertia = np.array([np.nan, 0, 0, 0, 0, 0])
-        return
-    I = np.asarray(inertia.inertia, dtype=float) * scale
-    body.mass = float(inertia.mass) * scale
-    body.ipos = np.asarray(inertia.lever, dtype=float).copy()
-    body.fullinertia = np.array([I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]])
-
-
-def _se3_pos_quat(M: pin.SE3) -> tuple[np.ndarray, np.ndarray]:
-    x, y, z, w = pin.Quaternion(M.rotation).coeffs()
-    return np.array(M.translation, dtype=float), np.array([w, x, y, z])
-
-
-def _foot_spheres(robot: Robot) -> list[tuple[int, pin.SE3, float]]:
-    """(parent joint, placement in the joint frame, radius) of each foot's contact sphere.
-
-    The sphere of ``robot.collision_model`` on the foot frame's parent joint whose centre is nearest to the
-    foot frame (HyQ: centred on it); a sphere of radius ``_DEFAULT_FOOT_RADIUS`` at the frame otherwise.
-    """
-    model = robot.model
-    out, missing = [], []
-    for name, fid in zip(robot.feet, robot.foot_ids, strict=True):
-        frame = model.frames[fid]
-        best = None
-        if robot.collision_model is not None:
-            for obj in robot.collision_model.geometryObjects:
-                if obj.parentJoint != frame.parentJoint or type(obj.geometry).__name__ != "Sphere":
-                    continue
-                r = float(obj.geometry.radius)
-                d = np.linalg.norm(obj.placement.translation - frame.placement.translation)
-                if d <= r + 0.01 and (best is None or d < best[0]):
-                    best = (d, obj.placement, r)
-        if best is None:
-            missing.append(name)
-            best = (0.0, pin.SE3(np.eye(3), frame.placement.translation.copy()), _DEFAULT_FOOT_RADIUS)
-        out.append((frame.parentJoint, best[1], best[2]))
-    if missing:
-        warnings.warn(
-            f"no collision sphere at the foot frames {', '.join(missing)} of '{robot.name}'; simulating each as "
-            f"a sphere of radius {_DEFAULT_FOOT_RADIUS} m centred on the frame",
-            stacklevel=3,
-        )
-    return out
-
-
-def _add_visuals(spec: mujoco.MjSpec, bodies: dict, robot: Robot, directory: str) -> int:
-    """Non-colliding visual geoms (group 2) from ``robot.visual_model``; returns the number of meshes."""
-    assets: dict[str, str] = {}  # STL path -> mesh asset name (one asset per file)
-    skipped = []
-    for obj in robot.visual_model.geometryObjects:
-        body = bodies.get(obj.parentJoint)
-        if body is None:
-            continue
-        g = obj.geometry
-        kind = type(g).__name__
-        pos, quat = _se3_pos_quat(obj.placement)
-        kw = dict(
-            name=f"visual/{obj.name}",
-            pos=pos,
-            quat=quat,
-            contype=0,
-            conaffinity=0,
-            group=2,
-            mass=0.0,
-            density=0.0,
-            rgba=np.asarray(obj.meshColor, dtype=float) if obj.meshColor is not None else np.array([0.6] * 3 + [1]),
-        )
-        if kind == "Sphere":
-            body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[g.radius, 0, 0], **kw)
-        elif kind == "Box":
-            body.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=np.asarray(g.halfSide, dtype=float), **kw)
-        elif kind == "Cylinder":
-            body.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[g.radius, g.halfLength, 0], **kw)
-        elif kind == "Capsule":
-            body.add_geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[g.radius, g.halfLength, 0], **kw)
-        else:
-            try:
-                path = meshes.stl_file(obj, directory, _MAX_STL_FACES)
-            except Exception as exc:  # any export failure only costs the visual
-                skipped.append(f"{obj.name} ({exc})")
-                continue
-            if path is None:
-                skipped.append(obj.name)
-                continue
-            mesh_name = assets.get(path)
-            if mesh_name is None:
-                mesh_name = assets[path] = os.path.splitext(os.path.basename(path))[0]
-                spec.add_mesh(name=mesh_name, file=path)
-            body.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=mesh_name, **kw)
-    if skipped:
-        warnings.warn(f"visual geometry not exported to MuJoCo: {', '.join(skipped)}", stacklevel=3)
-    return len(assets)
-
-
-def _build_spec(robot, friction, timestep, mass_scale, solref, directory, visuals: bool):
-    if robot.urdf_path is None or not os.path.isfile(robot.urdf_path):
-        raise ValueError(f"robot '{robot.name}' has no URDF file; cannot build a MuJoCo model")
-    spec = mujoco.MjSpec.from_string(_urdf_without_geometry(robot.urdf_path))
-    spec.modelname = re.sub(r"[^A-Za-z0-9_.-]", "_", robot.name)
-    c = spec.compiler
-    c.discardvisual = False
-    c.fusestatic = False  # keep every URDF link as a named body
-    c.alignfree = False  # the free joint stays at the root link origin (= Pinocchio's base frame)
-    c.inertiafromgeom = mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_FALSE
-    c.balanceinertia = False  # not needed: the inertias are Pinocchio's (physical) merged ones
-    c.boundmass = 0.0
-    c.boundinertia = 0.0
-
-    bodies = _bodies_with_pinocchio_inertias(spec, robot, mass_scale)
-    _add_actuators(spec, robot)
-    # Foot contact spheres: the only robot geoms that collide (with the floor only).
-    contact = dict(
-        condim=3,
-        friction=np.array([friction, 0.005, 0.0001]),
-        solref=np.asarray(solref, dtype=float),
-        solimp=np.asarray(_SOLIMP, dtype=float),
-        mass=0.0,
-        density=0.0,
-    )
-    spheres = _foot_spheres(robot)
-    for name, (jid, placement, radius) in zip(robot.feet, spheres, strict=True):
-        pos, quat = _se3_pos_quat(placement)
-        bodies[jid].add_geom(name=f"{name}_contact", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[radius, 0, 0], pos=pos,
-                             quat=quat, contype=1, conaffinity=0, group=0, rgba=np.array([0.1, 0.1, 0.1, 1.0]),
-                             **contact)  # fmt: skip
-    # Floor: the planner's ground is z = 0 for the foot frames at q_stand. The sphere touches the ground with
-    # its lowest point, so the plane is put through the lowest points of the foot spheres at q_stand, i.e.
-    # z = -radius for HyQ (sphere centres = foot frames at z = 0).
-    pdata = robot.model.createData()
-    pin.forwardKinematics(robot.model, pdata, robot.q_stand)
-    floor_z = float(np.mean([(pdata.oMi[jid] * placement).translation[2] - r for jid, placement, r in spheres]))
-    _add_floor(spec, floor_z, contact)
-    nmesh = _add_visuals(spec, bodies, robot, directory) if visuals and robot.visual_model is not None else 0
-    opt = spec.option
-    opt.timestep = timestep
-    opt.gravity = np.asarray(robot.model.gravity.linear, dtype=float)
-    opt.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
-    # implicitfast: as cheap as Euler (one factorization per step, 4x cheaper than RK4) and stable with
-    # velocity-dependent forces (damping, PD/velocity actuators a controller may add); RK4 gains nothing for
-    # the contact constraints, which are solved the same way at each stage.
-    opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    return spec, spheres, floor_z, nmesh
-
-
-def _bodies_with_pinocchio_inertias(spec, robot: Robot, mass_scale: float) -> dict:
-    """Pinocchio joint index -> the MuJoCo body that carries it; every body gets exactly Pinocchio's inertia
-    (already merged over fixed links; welded bodies massless), joints lose what Pinocchio does not model, and
-    the root gets a free joint."""
-    model = robot.model
-    root = spec.worldbody.first_body()
-    if root is None:
-        raise ValueError(f"the URDF of '{robot.name}' has no links")
-    # Pinocchio joint index -> MuJoCo body that carries it.
-    bodies = {1: root}
-    for i in range(2, model.njoints):
-        jname = model.names[i]
-        joint = spec.joint(jname)
-        if joint is None:
-            raise ValueError(f"joint '{jname}' of the Pinocchio model is not in the MuJoCo model of '{robot.name}'")
-        bodies[i] = joint.parent
-    # Inertias: exactly Pinocchio's (already merged over fixed links); welded bodies massless.
-    carried = {b.name: i for i, b in bodies.items()}
-    if len(carried) != len(bodies):
-        raise ValueError(f"the URDF of '{robot.name}' has two joints on one link")
-    for body in spec.bodies:
-        if body.name == "world":
-            continue
-        i = carried.get(body.name)
-        _set_inertia(body, model.inertias[i] if i is not None else None, mass_scale)
-    # Only the actuated joints are there from the URDF (all 1-DoF); zero what Pinocchio does not model.
-    for joint in spec.joints:
-        joint.damping = np.zeros_like(np.asarray(joint.damping, dtype=float))
-        joint.frictionloss = 0.0
-        joint.armature = 0.0
-    root.add_freejoint(name="root_joint")
-    return bodies
-
-
-def _add_actuators(spec, robot: Robot) -> None:
-    """Torque actuators, in Pinocchio's joint order, saturating at ``robot.tau_limit``."""
-    for k, jname in enumerate(robot.joint_names):
-        act = spec.add_actuator(name=f"{jname}_motor", target=jname, trntype=mujoco.mjtTrn.mjTRN_JOINT)
-        act.set_to_motor()
-        act.gear = np.array([1.0, 0, 0, 0, 0, 0])
-        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
-        act.ctrlrange = np.array([-robot.tau_limit[k], robot.tau_limit[k]])
-
-
-def _add_floor(spec, floor_z: float, contact: dict) -> None:
-    """The ground plane at ``floor_z`` with the feet's contact parameters, and the looks (checker, sky, sun)."""
-    # Looks only (rendering): a checker floor, a light sky, a sun.
-    tex, builtin = mujoco.mjtTexture, mujoco.mjtBuiltin
-    spec.add_texture(name="floor_grid", type=tex.mjTEXTURE_2D, builtin=builtin.mjBUILTIN_CHECKER,
-                     rgb1=[0.82, 0.84, 0.86], rgb2=[0.66, 0.69, 0.72], width=256, height=256)  # fmt: skip
-    spec.add_texture(name="sky", type=tex.mjTEXTURE_SKYBOX, builtin=builtin.mjBUILTIN_GRADIENT,
-                     rgb1=[0.95, 0.96, 0.98], rgb2=[0.72, 0.78, 0.86], width=256, height=256)  # fmt: skip
-    grid = spec.add_material(name="floor_grid", texrepeat=[4, 4], texuniform=True)
-    grid.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "floor_grid"
-    spec.worldbody.add_light(name="sun", pos=[0, 0, 5], dir=[0.3, 0.3, -1], diffuse=[0.6, 0.6, 0.6],
-                             type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, castshadow=False)  # fmt: skip
-    spec.worldbody.add_geom(
-        name="floor",
-        material="floor_grid",
-        type=mujoco.mjtGeom.mjGEOM_PLANE,
-        size=[0, 0, 0.05],
-        pos=[0, 0, floor_z],
-        contype=0,
-        conaffinity=1,
-        margin=_FLOOR_MARGIN,
-        rgba=np.array([0.8, 0.8, 0.8, 1.0]),
-        **contact,
-    )
-
-
 def build_sim_model(
     robot: Robot,
     friction: float = SIM_FRICTION,
@@ -406,13 +147,13 @@ def build_sim_model(
     """
     directory = meshes.cache_dir(robot.name, cache_dir)
     try:
-        spec, spheres, floor_z, _ = _build_spec(robot, friction, timestep, mass_scale, solref, directory, True)
+        spec, spheres, floor_z, _ = build_spec(robot, friction, timestep, mass_scale, solref, directory, True)
         mj_model = spec.compile()
     except Exception as exc:
         if "mesh" not in str(exc).lower() and "stl" not in str(exc).lower():
             raise
         warnings.warn(f"MuJoCo model of '{robot.name}' built without visual meshes: {exc}", stacklevel=2)
-        spec, spheres, floor_z, _ = _build_spec(robot, friction, timestep, mass_scale, solref, directory, False)
+        spec, spheres, floor_z, _ = build_spec(robot, friction, timestep, mass_scale, solref, directory, False)
         mj_model = spec.compile()
 
     names = robot.joint_names
