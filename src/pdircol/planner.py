@@ -288,6 +288,7 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
     task = resolve(task, robot)
     mesh, y0 = start_from(task, robot, start) if start is not None else (None, None)
     tr = Transcription(task, robot, mesh, constraints, costs)
+    task = tr.task  # with the footholds on terrain
     opts = solver_options(task, options)
     first = WARM_START_OPTIONS | opts if start is not None else opts
     tr, res, errors, rounds = solve_accurately(task, robot, tr, y0, opts, first, progress, build_start=t0)

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import PdircolError
+from .model.terrain import FLAT, Terrain
 
 PLAN = "trajectory.npz"
 PLAN_CSV = "trajectory.csv"
@@ -40,6 +41,7 @@ class PlanFile:
     knots: dict  # KNOTS -> arrays
     dense: dict  # DENSE -> arrays
     mesh_dt: tuple[np.ndarray, np.ndarray] | None
+    terrain: Terrain = FLAT  # what the plan stands on (files written before it was stored: flat ground)
 
     @property
     def directory(self) -> Path:
@@ -90,10 +92,16 @@ def read_plan(run_dir) -> PlanFile:
     if q.ndim != 2 or qd.ndim != 2 or q.shape[1] != qd.shape[1] or len(z["t"]) != len(q) or len(z["t_dense"]) < 2:
         raise PdircolError(f"{path}: inconsistent array shapes (q {q.shape}, q_dense {qd.shape}); plan again")
     mesh = (z["mesh_dt_lo"], z["mesh_dt_hi"]) if "mesh_dt_lo" in z and "mesh_dt_hi" in z else None
+    terrain = FLAT
+    if "terrain" in z:
+        try:
+            terrain = Terrain.from_dict(json.loads(str(z["terrain"])))
+        except (ValueError, KeyError, TypeError) as exc:
+            raise PdircolError(f"{path}: 'terrain' is not a terrain description ({exc}); plan again") from None
     return PlanFile(
         path=path, robot=str(z["robot"]), feet=[str(f) for f in z["feet"]],
         tau_limit=z["tau_limit"] if "tau_limit" in z else None,
-        knots={k: z[k] for k in KNOTS}, dense={k: z[f"{k}_dense"] for k in DENSE}, mesh_dt=mesh,
+        knots={k: z[k] for k in KNOTS}, dense={k: z[f"{k}_dense"] for k in DENSE}, mesh_dt=mesh, terrain=terrain,
     )  # fmt: skip
 
 
@@ -152,7 +160,8 @@ def write_npz(path, arrays: dict) -> None:
     _atomic(path, lambda f: np.savez(f, **arrays))
 
 
-def write_plan(directory, robot, knots: dict, dense: dict, robot_spec: str, mesh=None) -> None:
+def write_plan(directory, robot, knots: dict, dense: dict, robot_spec: str, mesh=None, terrain: Terrain = FLAT
+               ) -> None:  # fmt: skip
     """``trajectory.npz`` (knots, dense samples, the robot, and the time-step bounds of ``mesh`` so that a warm
     start re-solves on the same mesh) and ``trajectory.csv`` (the dense samples as a table)."""
     d = Path(directory)
@@ -161,6 +170,7 @@ def write_plan(directory, robot, knots: dict, dense: dict, robot_spec: str, mesh
     arrays |= {k: knots[k] for k in KNOTS} | {f"{k}_dense": dense[k] for k in DENSE}
     if mesh is not None:
         arrays |= {"mesh_dt_lo": mesh.dt_lo, "mesh_dt_hi": mesh.dt_hi}
+    arrays["terrain"] = np.array(json.dumps(terrain.as_dict()))  # the keys of the task file's [terrain]
     write_npz(d / PLAN, arrays)
     header = (
         ["t"]

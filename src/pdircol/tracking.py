@@ -22,14 +22,14 @@ def track(source, opts: TrackOptions | None = None, progress: bool = True, plot:
     if not isinstance(source, str | Path):
         dense = source.dense if source.dense is not None else source.trajectory.sample()
         ref = PlanReference(dense["t"], dense["q"], dense["v"], dense["tau"], dense["contact"])
-        _, metrics = simulate(source.robot, ref, opts, progress=progress)
+        _, metrics = simulate(source.robot, ref, opts, progress=progress, terrain=source.task.terrain)
         metrics["plan_duration_s"] = ref.duration
         return metrics
     plan = rundir.read_plan(source)
     d = plan.directory
     robot = plan.load_robot()  # with the torque limits the plan was made for
     ref = PlanReference.from_plan_file(plan)
-    log, metrics = simulate(robot, ref, opts, progress=progress)
+    log, metrics = simulate(robot, ref, opts, progress=progress, terrain=plan.terrain)
     metrics["plan"] = str(plan.path)
     metrics["plan_duration_s"] = ref.duration
     rundir.write_json(d / rundir.TRACK_REPORT, metrics)

@@ -16,6 +16,7 @@ from .model import friction, projected
 from .model.coordinates import from_pinocchio, to_pinocchio
 from .model.dynamics import PhaseDynamics
 from .model.robot import Robot
+from .model.terrain import FLAT, Terrain
 from .ocp.spline import hermite
 
 DENSE_RATE_HZ = 250.0
@@ -33,6 +34,7 @@ class Trajectory:
     contact: np.ndarray  # (N, nfeet) bool
     phase: np.ndarray  # (N,) int
     contacts: list  # contact mask per phase
+    terrain: Terrain = FLAT  # what the feet stand on (pdircol.model.terrain)
 
     # construction ----------------------------------------------------------------------------------
     @classmethod
@@ -41,7 +43,8 @@ class Trajectory:
         lay = tr.layout
         t = lay.knot_times(DT)  # a post-switch knot keeps the switching time of the knot before it
         q = np.array([to_pinocchio(s) for s in S])
-        return cls(tr.robot, t, q, V.copy(), U.copy(), lay.contact.copy(), lay.knot_phase.copy(), list(lay.contacts))
+        return cls(tr.robot, t, q, V.copy(), U.copy(), lay.contact.copy(), lay.knot_phase.copy(), list(lay.contacts),
+                   tr.task.terrain)  # fmt: skip
 
     @classmethod
     def load(cls, path, robot: Robot | None = None) -> Trajectory:
@@ -54,7 +57,7 @@ class Trajectory:
         for p in range(int(phase.max()) + 1):
             contacts.append(tuple(bool(b) for b in z["contact"][np.flatnonzero(phase == p)[0]]))
         robot = f.load_robot() if robot is None else robot
-        return cls(robot, z["t"], z["q"], z["v"], z["tau"], z["contact"].astype(bool), phase, contacts)
+        return cls(robot, z["t"], z["q"], z["v"], z["tau"], z["contact"].astype(bool), phase, contacts, f.terrain)
 
     # geometry of the knots --------------------------------------------------------------------------
     @property
@@ -157,9 +160,14 @@ class Trajectory:
         m_dense = friction.margin(dense["forces"], mu)
         if stance_dense.any():
             margin = min(margin, float(m_dense[stance_dense].min()))
-        pen_knots = max(float(-r.foot_positions(q)[:, 2].min()) for q in self.q)
-        pen_dense = max(float(-r.foot_positions(q)[:, 2].min()) for q in dense["q"])
-        return {
+        if self.terrain.flat:
+            pen_knots = max(float(-r.foot_positions(q)[:, 2].min()) for q in self.q)
+            pen_dense = max(float(-r.foot_positions(q)[:, 2].min()) for q in dense["q"])
+            terrain = {}
+        else:
+            terrain = self._terrain_checks(dense)
+            pen_knots, pen_dense = terrain.pop("_pen_knots"), terrain.pop("_pen_dense")
+        return terrain | {
             "eta_max_nodes": eta_nodes,
             "eta_max_dense": eta_dense,
             "stance_foot_speed_max": speed,
@@ -170,6 +178,24 @@ class Trajectory:
             "torque_abs_max": float(np.abs(self.tau).max()),
             "torque_limit_ratio_max": float(np.max(np.abs(self.tau) / r.tau_limit)),
         }
+
+    def _terrain_checks(self, dense: dict) -> dict:
+        """Feet against the true terrain (sharp edges): penetration at knots and samples, the stance feet's distance
+        from the surface under them (inf over a gap), and the smallest clearance of a foot in the air."""
+        r, T = self.robot, self.terrain
+
+        def gaps(Q, contact):
+            P = np.array([r.foot_positions(q) for q in Q])  # (n, nfeet, 3)
+            h = T.height(P[..., 0], P[..., 1])
+            below = np.where(np.isfinite(h), h - P[..., 2], -np.inf)
+            on = np.abs(P[..., 2] - h)[contact]
+            air = (P[..., 2] - np.where(np.isfinite(h), h, 0.0))[~contact]
+            return float(below.max()), (float(on.max()) if on.size else 0.0), (float(air.min()) if air.size else np.inf)
+
+        pk, on_k, _ = gaps(self.q, self.contact)
+        pd, on_d, air_d = gaps(dense["q"], dense["contact"])
+        return {"_pen_knots": pk, "_pen_dense": pd, "foot_on_surface_error_max_m": max(on_k, on_d),
+                "swing_clearance_min_m": air_d}
 
     def _stance_id(self, k, j):
         """Index of the stance interval of foot ``j`` that knot ``k`` is in (changes after each flight)."""
@@ -187,5 +213,5 @@ class Trajectory:
         returns the dense samples."""
         dense = self.sample() if dense is None else dense
         knots = {"t": self.t, "q": self.q, "v": self.v, "tau": self.tau, "contact": self.contact, "phase": self.phase}
-        rundir.write_plan(directory, self.robot, knots, dense, robot_spec or self.robot.name, mesh)
+        rundir.write_plan(directory, self.robot, knots, dense, robot_spec or self.robot.name, mesh, self.terrain)
         return dense

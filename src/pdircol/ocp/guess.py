@@ -19,6 +19,7 @@ import pinocchio as pin
 from ..model.coordinates import from_pinocchio, to_pinocchio
 from ..model.posture import inverse_kinematics, quasi_static_torque
 from ..model.robot import Robot
+from ..model.terrain import FLAT, Terrain
 from .layout import Layout
 
 DEFAULT_SWING_HEIGHT = 0.05
@@ -99,6 +100,40 @@ def foot_targets(layout: Layout, robot: Robot, s_start: np.ndarray, base: np.nda
     return out
 
 
+def onto_terrain(layout: Layout, targets: np.ndarray, kt: np.ndarray, height: float, terrain: Terrain):
+    """Move the footholds of ``targets`` (in place) onto the terrain's surfaces (the nearest point of a foothold
+    region, at its height) and lift the swing arcs over what lies between (the clearance field).
+
+    Returns the footholds ``{(foot, first phase of the stance): (x, y)}`` and the support height ``(K, nfeet)``
+    (the surface a foot stands on, or interpolated between the two it travels between).
+    """
+    contact = layout.contact
+    K, nfeet = contact.shape
+    holds, support = {}, np.zeros((K, nfeet))
+    for j in range(nfeet):
+        for a, e in _runs(contact[:, j], True):
+            x, y = (targets[a, j, :2] if a > 0 else targets[0, j, :2])
+            if a > 0:
+                x, y = terrain.nearest_foothold(float(x), float(y))
+            z = float(terrain.height(x, y))
+            targets[a : e + 1, j] = (x, y, z if np.isfinite(z) else 0.0)
+            support[a : e + 1, j] = targets[a, j, 2]
+            holds[(j, int(layout.knot_phase[a]))] = (float(x), float(y))
+        for a, e in _runs(contact[:, j], False):
+            h0 = targets[a - 1, j].copy() if a > 0 else targets[a, j].copy()
+            h1 = targets[e + 1, j].copy() if e + 1 < K else targets[e, j].copy()
+            t0, t1 = kt[max(a - 1, 0)], kt[min(e + 1, K - 1)]
+            s = np.clip((kt[a : e + 1] - t0) / max(t1 - t0, 1e-9), 0.0, 1.0)
+            fine = np.linspace(0.0, 1.0, 41)
+            path = h0 + _smoothstep(fine)[:, None] * (h1 - h0)
+            clear = terrain.clearance_height(path[:, 0], path[:, 1])[0] - path[:, 2]
+            bump = height + max(0.0, float(np.max(clear[1:-1] / np.maximum(np.sin(np.pi * fine[1:-1]), 0.2))))
+            targets[a : e + 1, j] = h0 + _smoothstep(s)[:, None] * (h1 - h0)
+            targets[a : e + 1, j, 2] += bump * np.sin(np.pi * s)
+            support[a : e + 1, j] = h0[2] + _smoothstep(s) * (h1[2] - h0[2])
+    return holds, support
+
+
 def follow_feet(layout: Layout, s_start: np.ndarray, s_goal: np.ndarray, base: np.ndarray, targets: np.ndarray,
                 kt: np.ndarray) -> None:  # fmt: skip
     """Move the base's x, y and yaw with the feet (in place): the base covers the fraction of its way that the
@@ -131,9 +166,16 @@ def follow_feet(layout: Layout, s_start: np.ndarray, s_goal: np.ndarray, base: n
 
 
 def kinematic_guess(layout: Layout, robot: Robot, s_goal: np.ndarray, swing_height: float,
-                    dts: np.ndarray) -> np.ndarray:  # fmt: skip
+                    dts: np.ndarray, terrain: Terrain = FLAT) -> np.ndarray:  # fmt: skip
     """The initial guess ``y`` on ``layout`` with interval steps ``dts``, from standing to the goal pose
-    ``s_goal`` (optimizer coordinates), swing feet lifted by ``swing_height`` (a default if 0)."""
+    ``s_goal`` (optimizer coordinates), swing feet lifted by ``swing_height`` (a default if 0); on ``terrain``
+    the footholds on its surfaces and the base raised with the feet (:func:`onto_terrain`)."""
+    return sketch(layout, robot, s_goal, swing_height, dts, terrain)[0]
+
+
+def sketch(layout: Layout, robot: Robot, s_goal: np.ndarray, swing_height: float, dts: np.ndarray,
+           terrain: Terrain = FLAT) -> tuple[np.ndarray, dict]:  # fmt: skip
+    """:func:`kinematic_guess` and its footholds ``{(foot, first phase): (x, y)}`` (empty on flat ground)."""
     r = robot
     s_stand = from_pinocchio(robot.q_stand)
     kt = layout.knot_times(dts)
@@ -141,6 +183,10 @@ def kinematic_guess(layout: Layout, robot: Robot, s_goal: np.ndarray, swing_heig
     height = swing_height if swing_height > 0 else DEFAULT_SWING_HEIGHT
     targets = foot_targets(layout, robot, s_stand, base, kt, height)
     follow_feet(layout, s_stand, s_goal, base, targets, kt)
+    holds = {}
+    if not terrain.flat:
+        holds, support = onto_terrain(layout, targets, kt, height, terrain)
+        base[:, 2] += support.mean(axis=1)
     S = np.empty((layout.n_knots, layout.nv))
     qj = s_stand[6:].copy()
     for k in range(layout.n_knots):
@@ -161,4 +207,4 @@ def kinematic_guess(layout: Layout, robot: Robot, s_goal: np.ndarray, swing_heig
         U[k] = np.clip(quasi_static_torque(r, Q[k], layout.contact[k]), -lim, lim)
     S = np.array([from_pinocchio(q) for q in Q])
     S[:, 3:6] = base[:, 3:6]  # keep the unwrapped yaw of the path
-    return np.concatenate([np.concatenate([S, V, U], axis=1).ravel(), dts])
+    return np.concatenate([np.concatenate([S, V, U], axis=1).ravel(), dts]), holds

@@ -33,6 +33,7 @@ class Order(IntEnum):
     UNIFORM_STEPS = 9
     PHASE_DURATION = 10
     GOAL = 11
+    FOOTHOLD = 12
     USER = 20
 
 

@@ -13,6 +13,7 @@ from pathlib import Path
 from ..accuracy import Tolerance
 from ..errors import TaskError
 from ..model.friction import DEFAULT_FRICTION, min_normal_force
+from ..model.terrain import FLAT, Box, Gap, Terrain
 
 INF = math.inf
 LIFTOFF_MARGIN = 1.5  # a lift-off force bound this far above the cone's smallest normal force
@@ -55,6 +56,8 @@ class Task:
     solver: dict = field(default_factory=dict)
     guess: dict = field(default_factory=dict)
     accuracy: Tolerance = field(default_factory=Tolerance)
+    terrain: Terrain = FLAT  # [terrain]: boxes and gaps (pdircol.model.terrain); flat ground by default
+    footholds: dict | None = None  # on terrain: the region of every stance run (pdircol.ocp.footholds), resolved
     derived: tuple[str, ...] = ()  # the options set by pdircol.ocp.defaults, not by the task file
     path: str | None = None
 
@@ -161,7 +164,8 @@ LIMITS = {
 
 def parse_task(doc: dict, path: str | None = None) -> Task:
     """Validate a task dictionary (as read from TOML) and build a :class:`Task`."""
-    _check_keys(doc, ("name", "robot", "phases", "goal", "limits", "accuracy", "cost", "solver", "guess"), "task")
+    _check_keys(doc, ("name", "robot", "phases", "goal", "limits", "accuracy", "cost", "solver", "guess", "terrain"),
+                "task")  # fmt: skip
     name = doc.get("name", Path(path).stem if path else "task")
     if not isinstance(name, str):
         raise TaskError("name", "must be a string")
@@ -175,6 +179,7 @@ def parse_task(doc: dict, path: str | None = None) -> Task:
         name=name, robot=model, feet=list(feet), contacts=masks, knots=knots, goal=goal, equilibrium=equilibrium,
         standing=standing, cost=_parse_cost(_table(doc, "cost")), solver=_parse_solver(_table(doc, "solver")),
         guess=_parse_guess(_table(doc, "guess")), path=path, uniform_dt=uniform,
+        terrain=parse_terrain(_table(doc, "terrain")),
         accuracy=_accuracy(_table(doc, "accuracy")), **kw,
     )  # fmt: skip
     if all(getattr(task, k) is not None for k in ("knots", "phase_duration", "flight_duration", "liftoff_force")):
@@ -253,6 +258,56 @@ def _parse_goal(goal_t: dict):
     if "z" in goal and goal["z"][1] <= 0:
         raise TaskError("goal.z", "the base must stay above the ground (z > 0)")
     return goal, equilibrium
+
+
+def _range(value, fld: str, finite: bool) -> tuple[float, float]:
+    if not isinstance(value, list) or len(value) != 2:
+        raise TaskError(fld, f"expected [lo, hi] in m, got {value!r}")
+    lo, hi = _num(value[0], fld), _num(value[1], fld)
+    if not lo < hi:
+        raise TaskError(fld, f"lower bound {lo} must be below the upper bound {hi}")
+    if finite and not (math.isfinite(lo) and math.isfinite(hi)):
+        raise TaskError(fld, "a box needs finite bounds")
+    return lo, hi
+
+
+def _entries(table: dict, key: str) -> list:
+    value = table.get(key, [])
+    if not isinstance(value, list) or not all(isinstance(e, dict) for e in value):
+        raise TaskError(f"terrain.{key}", "give a list of tables, e.g. [ { x = [0.3, 0.6], y = [-1, 1], ... } ]")
+    return value
+
+
+def parse_terrain(table: dict) -> Terrain:
+    """``[terrain]``: ``ground`` (bool), ``boxes`` (``x``, ``y``, ``height``) and ``gaps`` (``x``, ``y``)."""
+    if not table:
+        return FLAT
+    _check_keys(table, ("ground", "boxes", "gaps"), "terrain")
+    ground = table.get("ground", True)
+    if not isinstance(ground, bool):
+        raise TaskError("terrain.ground", "must be true or false")
+    boxes = []
+    for i, e in enumerate(_entries(table, "boxes")):
+        f = f"terrain.boxes[{i}]"
+        _check_keys(e, ("x", "y", "height"), f)
+        if "height" not in e:
+            raise TaskError(f"{f}.height", "give the height of the box's top (m)")
+        height = _num(e["height"], f"{f}.height", True)
+        if not math.isfinite(height):
+            raise TaskError(f"{f}.height", "must be finite")
+        boxes.append(Box(_range(e.get("x"), f"{f}.x", True), _range(e.get("y"), f"{f}.y", True), height))
+    for i, a in enumerate(boxes):
+        for j, b in enumerate(boxes[:i]):
+            overlap = a.x[0] < b.x[1] and b.x[0] < a.x[1] and a.y[0] < b.y[1] and b.y[0] < a.y[1]
+            if overlap and a.height != b.height:
+                raise TaskError(f"terrain.boxes[{i}]", f"overlaps boxes[{j}] at another height; give boxes that do "
+                                "not overlap (a staircase: one box per step)")  # fmt: skip
+    gaps = []
+    for i, e in enumerate(_entries(table, "gaps")):
+        f = f"terrain.gaps[{i}]"
+        _check_keys(e, ("x", "y"), f)
+        gaps.append(Gap(_range(e.get("x"), f"{f}.x", False), _range(e.get("y", [-INF, INF]), f"{f}.y", False)))
+    return Terrain(ground, tuple(boxes), tuple(gaps))
 
 
 def _parse_cost(cost: dict) -> dict:

@@ -14,6 +14,8 @@ constraint sets and cost terms are added after those.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from ..model.robot import Robot
@@ -22,7 +24,8 @@ from .constraints import ConstraintSet, paper_constraints
 from .costs import CostTerm, task_costs
 from .defaults import DERIVED, resolve
 from .evaluation import Evaluator
-from .guess import kinematic_guess
+from .footholds import assign
+from .guess import sketch
 from .layout import Layout
 from .mesh import Mesh
 from .sparse import Assembly, ConstraintStructure, Order
@@ -49,6 +52,11 @@ class Transcription:
         self.n = lay.n
         self.bounds = Bounds(lay, task, robot, self.mesh.dt_lo, self.mesh.dt_hi)
         self.lb, self.ub = self.bounds.lo, self.bounds.hi
+        self._guess = None
+        if not task.terrain.flat and task.footholds is None:  # surfaces from the guess's footholds, once
+            self._guess, holds = self._sketch()
+            self.task = task = dataclasses.replace(task, footholds=assign(task.terrain, task.contacts, robot.feet,
+                                                                          holds))  # fmt: skip
         self.evaluator = Evaluator(lay, robot)
         self.constraint_sets: list[ConstraintSet] = paper_constraints() + self.user_constraints
         groups = []
@@ -78,6 +86,10 @@ class Transcription:
     # initial guess ----------------------------------------------------------------------------------
     def initial_guess(self) -> np.ndarray:
         """Default start (:mod:`pdircol.ocp.guess`): feet on footholds, joints by IK, quasi-static torques."""
+        y = self._sketch()[0] if self._guess is None else self._guess
+        return np.clip(y, self.lb, self.ub)
+
+    def _sketch(self):
         t, lay = self.task, self.layout
         dt = float(t.guess.get("dt", 0.05))
         lo, hi = self.lb[lay.dt_slice], self.ub[lay.dt_slice]
@@ -86,8 +98,7 @@ class Transcription:
             need = max(t.phase_duration[0], t.flight_duration[0] if not any(t.contacts[p]) else 0.0)
             if len(iv) and dts[iv].sum() < need:
                 dts[iv] = np.minimum(need / len(iv) * 1.05, hi[iv])
-        y = kinematic_guess(lay, self.robot, self.bounds.goal_target, t.swing_height, dts)
-        return np.clip(y, self.lb, self.ub)
+        return sketch(lay, self.robot, self.bounds.goal_target, t.swing_height, dts, t.terrain)
 
     # constraints ------------------------------------------------------------------------------------
     def constraint_structure(self) -> ConstraintStructure:

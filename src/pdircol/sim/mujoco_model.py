@@ -38,6 +38,7 @@ import pinocchio as pin
 from ..model import meshes
 from ..model.coordinates import base_rotation
 from ..model.robot import Robot
+from ..model.terrain import FLAT, Terrain
 from .spec import build_spec
 
 # The simulated feet/floor friction coefficient (a property of the simulated world, not the planner's cone mu): a
@@ -138,8 +139,10 @@ def build_sim_model(
     mass_scale: float = 1.0,
     solref=(0.005, 1.0),
     cache_dir=None,
+    terrain: Terrain = FLAT,
 ) -> SimModel:
-    """Compile a MuJoCo model of ``robot`` on a flat floor (see the module docstring for what is matched).
+    """Compile a MuJoCo model of ``robot`` on ``terrain`` (default a flat floor; see the module docstring for what
+    is matched).
 
     ``friction`` is the feet/floor sliding friction coefficient, ``solref`` the contact (timeconst, dampratio),
     ``mass_scale`` multiplies every body mass and inertia (model-mismatch experiments). Visual meshes are
@@ -147,13 +150,13 @@ def build_sim_model(
     """
     directory = meshes.cache_dir(robot.name, cache_dir)
     try:
-        spec, spheres, floor_z, _ = build_spec(robot, friction, timestep, mass_scale, solref, directory, True)
+        spec, spheres, floor_z, _ = build_spec(robot, friction, timestep, mass_scale, solref, directory, True, terrain)
         mj_model = spec.compile()
     except Exception as exc:
         if "mesh" not in str(exc).lower() and "stl" not in str(exc).lower():
             raise
         warnings.warn(f"MuJoCo model of '{robot.name}' built without visual meshes: {exc}", stacklevel=2)
-        spec, spheres, floor_z, _ = build_spec(robot, friction, timestep, mass_scale, solref, directory, False)
+        spec, spheres, floor_z, _ = build_spec(robot, friction, timestep, mass_scale, solref, directory, False, terrain)
         mj_model = spec.compile()
 
     names = robot.joint_names

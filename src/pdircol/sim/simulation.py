@@ -21,6 +21,7 @@ from ..control.controller import CONTROL_RATE_HZ, PD_RATE_HZ, Gains, PlanReferen
 from ..errors import PdircolError
 from ..model.coordinates import base_rotation
 from ..model.robot import Robot
+from ..model.terrain import FLAT, Terrain
 from .mujoco_model import SIM_FRICTION, build_sim_model
 
 AXES = {"x": 0, "y": 1, "z": 2}
@@ -124,10 +125,11 @@ class _SlideMeter:
                 self.slide[j] = 0.0
 
 
-def simulate(robot: Robot, ref: PlanReference, opts: TrackOptions, progress: bool = True):
+def simulate(robot: Robot, ref: PlanReference, opts: TrackOptions, progress: bool = True, terrain: Terrain = FLAT):
     """Run the plan in MuJoCo; returns ``(TrackLog, metrics dict)``. The actuators saturate at
     ``robot.tau_limit`` (the simulator model's control range, :meth:`SimModel.saturate`)."""
-    sim = build_sim_model(robot, friction=opts.friction, timestep=1.0 / PD_RATE_HZ, mass_scale=opts.mass_scale)
+    sim = build_sim_model(robot, friction=opts.friction, timestep=1.0 / PD_RATE_HZ, mass_scale=opts.mass_scale,
+                          terrain=terrain)  # fmt: skip
     model = sim.model
     data = mujoco.MjData(model)
     ctrl = WholeBodyController(robot, ref, opts.gains, feedback=opts.feedback)
@@ -179,7 +181,8 @@ def simulate(robot: Robot, ref: PlanReference, opts: TrackOptions, progress: boo
             rows["feet"].append(robot.foot_positions(q))
             rows["pc"].append(contact)
             rows["sc"].append(meter.touching.copy())
-            if q[2] < 0.5 * z_stand or _tilt_deg(q) > 45.0:
+            under = float(terrain.height(q[0], q[1])) if not terrain.flat else 0.0
+            if q[2] - (under if np.isfinite(under) else 0.0) < 0.5 * z_stand or _tilt_deg(q) > 45.0:
                 fell = True
         mujoco.mj_step(model, data)
         if not np.all(np.isfinite(data.qpos)):

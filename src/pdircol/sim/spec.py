@@ -15,6 +15,7 @@ import pinocchio as pin
 
 from ..model import meshes
 from ..model.robot import Robot
+from ..model.terrain import FLAT, Terrain
 
 # Contact parameters of the feet and the floor (identical on both, so MuJoCo's mixing rules do not matter).
 # solimp d0 = 0.99 rather than MuJoCo's usual 0.9-0.95: at first touch (penetration 0) a soft contact only
@@ -31,6 +32,9 @@ _FLOOR_MARGIN = 1e-6
 _MAX_STL_FACES = 200_000
 # Fallback foot sphere (a robot whose collision model has no sphere at a foot frame).
 _DEFAULT_FOOT_RADIUS = 0.02
+# The ground with gaps: box tiles this deep, within this distance of the origin.
+_TILE_DEPTH = 0.5
+_GROUND_EXTENT = 50.0
 
 
 def _urdf_without_geometry(urdf_path: str) -> str:
@@ -151,7 +155,7 @@ def _add_visuals(spec: mujoco.MjSpec, bodies: dict, robot: Robot, directory: str
     return len(assets)
 
 
-def build_spec(robot, friction, timestep, mass_scale, solref, directory, visuals: bool):
+def build_spec(robot, friction, timestep, mass_scale, solref, directory, visuals: bool, terrain: Terrain = FLAT):
     if robot.urdf_path is None or not os.path.isfile(robot.urdf_path):
         raise ValueError(f"robot '{robot.name}' has no URDF file; cannot build a MuJoCo model")
     spec = mujoco.MjSpec.from_string(_urdf_without_geometry(robot.urdf_path))
@@ -188,7 +192,7 @@ def build_spec(robot, friction, timestep, mass_scale, solref, directory, visuals
     pdata = robot.model.createData()
     pin.forwardKinematics(robot.model, pdata, robot.q_stand)
     floor_z = float(np.mean([(pdata.oMi[jid] * placement).translation[2] - r for jid, placement, r in spheres]))
-    _add_floor(spec, floor_z, contact)
+    _add_floor(spec, floor_z, contact, terrain)
     nmesh = _add_visuals(spec, bodies, robot, directory) if visuals and robot.visual_model is not None else 0
     opt = spec.option
     opt.timestep = timestep
@@ -245,8 +249,12 @@ def _add_actuators(spec, robot: Robot) -> None:
         act.ctrlrange = np.array([-robot.tau_limit[k], robot.tau_limit[k]])
 
 
-def _add_floor(spec, floor_z: float, contact: dict) -> None:
-    """The ground plane at ``floor_z`` with the feet's contact parameters, and the looks (checker, sky, sun)."""
+def _add_floor(spec, floor_z: float, contact: dict, terrain: Terrain = FLAT) -> None:
+    """The ground at ``floor_z`` with the feet's contact parameters, and the looks (checker, sky, sun).
+
+    Flat ground is a plane; with gaps it is tiles of thin boxes around them; ``terrain.boxes`` are boxes on it (a
+    box of height ``H`` puts the foot frames at ``H``, as the planner has it: its top at ``floor_z + H``).
+    """
     # Looks only (rendering): a checker floor, a light sky, a sun.
     tex, builtin = mujoco.mjtTexture, mujoco.mjtBuiltin
     spec.add_texture(name="floor_grid", type=tex.mjTEXTURE_2D, builtin=builtin.mjBUILTIN_CHECKER,
@@ -257,15 +265,38 @@ def _add_floor(spec, floor_z: float, contact: dict) -> None:
     grid.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "floor_grid"
     spec.worldbody.add_light(name="sun", pos=[0, 0, 5], dir=[0.3, 0.3, -1], diffuse=[0.6, 0.6, 0.6],
                              type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, castshadow=False)  # fmt: skip
-    spec.worldbody.add_geom(
-        name="floor",
-        material="floor_grid",
-        type=mujoco.mjtGeom.mjGEOM_PLANE,
-        size=[0, 0, 0.05],
-        pos=[0, 0, floor_z],
-        contype=0,
-        conaffinity=1,
-        margin=_FLOOR_MARGIN,
-        rgba=np.array([0.8, 0.8, 0.8, 1.0]),
-        **contact,
-    )
+    world = dict(contype=0, conaffinity=1, margin=_FLOOR_MARGIN, **contact)
+    if terrain.ground and not terrain.gaps:
+        spec.worldbody.add_geom(name="floor", material="floor_grid", type=mujoco.mjtGeom.mjGEOM_PLANE,
+                                size=[0, 0, 0.05], pos=[0, 0, floor_z], rgba=np.array([0.8, 0.8, 0.8, 1.0]),
+                                **world)  # fmt: skip
+    elif terrain.ground:
+        for i, (x, y) in enumerate(_ground_tiles(terrain)):
+            spec.worldbody.add_geom(name="floor" if i == 0 else f"floor_{i}", material="floor_grid",
+                                    type=mujoco.mjtGeom.mjGEOM_BOX,
+                                    size=[(x[1] - x[0]) / 2, (y[1] - y[0]) / 2, _TILE_DEPTH / 2],
+                                    pos=[(x[0] + x[1]) / 2, (y[0] + y[1]) / 2, floor_z - _TILE_DEPTH / 2],
+                                    rgba=np.array([0.8, 0.8, 0.8, 1.0]), **world)  # fmt: skip
+    for i, b in enumerate(terrain.boxes):
+        spec.worldbody.add_geom(name=f"terrain_box_{i}", type=mujoco.mjtGeom.mjGEOM_BOX,
+                                size=[(b.x[1] - b.x[0]) / 2, (b.y[1] - b.y[0]) / 2, b.height / 2],
+                                pos=[(b.x[0] + b.x[1]) / 2, (b.y[0] + b.y[1]) / 2, floor_z + b.height / 2],
+                                rgba=np.array([0.62, 0.55, 0.45, 1.0]), **world)  # fmt: skip
+
+
+def _ground_tiles(terrain: Terrain, extent: float = _GROUND_EXTENT):
+    """Rectangles ``(x, y)`` covering the ground within ``extent`` of the origin except the gaps."""
+    def edges(axis):
+        cuts = {-extent, extent}
+        for g in terrain.gaps:
+            cuts |= {float(np.clip(c, -extent, extent)) for c in getattr(g, axis)}
+        return sorted(cuts)
+
+    xs, ys = edges("x"), edges("y")
+    tiles = []
+    for x0, x1 in zip(xs[:-1], xs[1:], strict=True):
+        for y0, y1 in zip(ys[:-1], ys[1:], strict=True):
+            cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+            if x1 > x0 and y1 > y0 and not any(g.contains(cx, cy) for g in terrain.gaps):
+                tiles.append(((x0, x1), (y0, y1)))
+    return tiles

@@ -70,7 +70,7 @@ def render_motion(run_dir, fps: int = 30, size: tuple[int, int] = (640, 480), sp
     if fps <= 0 or speed <= 0 or min(size) < 16:
         raise PdircolError("render: --fps and --speed must be > 0 and --size at least 16x16")
     robot = plan.load_robot()
-    sim = build_sim_model(robot)
+    sim = build_sim_model(robot, terrain=plan.terrain)
     model = sim.model
     model.vis.global_.offwidth = max(model.vis.global_.offwidth, size[0])
     model.vis.global_.offheight = max(model.vis.global_.offheight, size[1])

@@ -15,6 +15,7 @@ from .boundaries import (
 from .contact import FrictionCone, Penetration, StanceDrift, StanceSpeed, SwingHeight
 from .dynamics import CollocationDefects
 from .goal import FinalEquilibrium
+from .terrain import FootholdRegions
 from .timing import PhaseDuration, TotalTime, UniformSteps
 
 
@@ -23,12 +24,12 @@ def paper_constraints() -> list[ConstraintSet]:
     return [
         CollocationDefects(), PositionContinuity(), ImpactVelocity(), ImpulseBound(), LandingGuard(),
         LiftoffForce(), TouchdownSpeed(), FrictionCone(), Penetration(), StanceDrift(), StanceSpeed(),
-        SwingHeight(), TotalTime(), UniformSteps(), PhaseDuration(), FinalEquilibrium(),
+        SwingHeight(), TotalTime(), UniformSteps(), PhaseDuration(), FinalEquilibrium(), FootholdRegions(),
     ]  # fmt: skip
 
 
 __all__ = [
-    "CollocationDefects", "ConstraintSet", "FinalEquilibrium", "FrictionCone", "ImpactVelocity", "ImpulseBound",
-    "LandingGuard", "LiftoffForce", "Penetration", "PhaseDuration", "PositionContinuity", "StanceDrift",
+    "CollocationDefects", "ConstraintSet", "FinalEquilibrium", "FootholdRegions", "FrictionCone", "ImpactVelocity",
+    "ImpulseBound", "LandingGuard", "LiftoffForce", "Penetration", "PhaseDuration", "PositionContinuity", "StanceDrift",
     "StanceSpeed", "SwingHeight", "TotalTime", "TouchdownSpeed", "UniformSteps", "paper_constraints",
 ]  # fmt: skip

@@ -92,8 +92,11 @@ class LandingGuard(ConstraintSet):
         km, _ = _switch_knots(layout)
         guards = landing_feet(layout)
         gk, gj = km[[bi for bi, _ in guards]], np.array([j for _, j in guards], dtype=int)
+        hi = task.guard_tolerance
+        if task.footholds is not None:  # on terrain: the surface the foot lands on
+            hi = hi + np.array([[task.footholds[(j, bi + 1)].height] for bi, j in guards]).reshape(-1, 1)
         return [Group("guard", [_key(bi, BoundaryItem.GUARD, j) for bi, j in guards], 1, -np.inf,
-                      task.guard_tolerance, lambda ev: ev.pK[gk, gj, 2][:, None],
+                      hi, lambda ev: ev.pK[gk, gj, 2][:, None],
                       [(layout.s_cols[gk], lambda ev: ev.JK[gk, gj, 2][:, None])])]  # fmt: skip
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from ...model.friction import smoothed_cone
+from ..footholds import knot_heights, neighbour_heights
 from ..sparse import Group, Order, int_columns
 from .base import ConstraintSet
 
@@ -75,15 +76,44 @@ class FrictionCone(ConstraintSet):
 
 
 class Penetration(ConstraintSet):
-    """eq. 26: every foot at every knot but the fixed first one is above the ground (``z >= -tolerance``)."""
+    """eq. 26: every foot at every knot but the fixed first one is above the ground (``z >= -tolerance``).
+
+    On terrain: a foot in stance (or landing) is above its surface; a foot in the air above the terrain's smooth
+    clearance field (:meth:`pdircol.model.terrain.Terrain.clearance_height`, rows named ``clearance``).
+    """
 
     name = "penetration"
 
     def groups(self, layout, task, robot):
-        K = layout.n_knots
-        return [Group("penetration", [(Order.PENETRATION, k) for k in range(1, K)], layout.nfeet,
-                      -task.penetration_tolerance, np.inf, lambda ev: ev.pK[1:, :, 2],
-                      [(layout.s_cols[1:], lambda ev: ev.JK[1:, :, 2, :])])]  # fmt: skip
+        K, tol = layout.n_knots, task.penetration_tolerance
+        if task.footholds is None:
+            return [Group("penetration", [(Order.PENETRATION, k) for k in range(1, K)], layout.nfeet, -tol, np.inf,
+                          lambda ev: ev.pK[1:, :, 2], [(layout.s_cols[1:], lambda ev: ev.JK[1:, :, 2, :])])]
+        h = knot_heights(layout, task.footholds)
+        kk, jj = np.meshgrid(np.arange(1, K), np.arange(layout.nfeet), indexing="ij")
+        kk, jj = kk.ravel(), jj.ravel()
+        on = np.isfinite(h[kk, jj])
+        sk, sj, ak, aj = kk[on], jj[on], kk[~on], jj[~on]
+        terrain = task.terrain
+
+        def clearance(ev):
+            memo = ev.memo.get("clearance")
+            if memo is None:
+                p = ev.pK[ak, aj]
+                memo = ev.memo["clearance"] = terrain.clearance_height(p[:, 0], p[:, 1])
+            return memo
+
+        def clearance_jacobian(ev):
+            _, hx, hy = clearance(ev)
+            J = ev.JK[ak, aj]
+            return (J[:, 2] - hx[:, None] * J[:, 0] - hy[:, None] * J[:, 1])[:, None, :]
+
+        return [Group("penetration", [(Order.PENETRATION, int(k), int(j)) for k, j in zip(sk, sj, strict=True)], 1,
+                      (h[sk, sj] - tol)[:, None], np.inf, lambda ev: ev.pK[sk, sj, 2][:, None],
+                      [(layout.s_cols[sk], lambda ev: ev.JK[sk, sj, 2][:, None, :])]),
+                Group("clearance", [(Order.PENETRATION, int(k), int(j)) for k, j in zip(ak, aj, strict=True)], 1,
+                      -tol, np.inf, lambda ev: (ev.pK[ak, aj, 2] - clearance(ev)[0])[:, None],
+                      [(layout.s_cols[ak], clearance_jacobian)])]  # fmt: skip
 
 
 class StanceDrift(ConstraintSet):
@@ -141,7 +171,11 @@ class SwingHeight(ConstraintSet):
             return []
         swing = [(p, ks[len(ks) // 2], j) for p, ks in enumerate(layout.phase_knots) for j in range(layout.nfeet)
                  if not layout.contacts[p][j] and ks[len(ks) // 2] > 0]  # fmt: skip
-        _, wk, wj = int_columns(swing, 3)
-        return [Group("swing_height", [(Order.SWING, p, j) for p, _, j in swing], 1, task.swing_height, np.inf,
+        wp, wk, wj = int_columns(swing, 3)
+        lo = task.swing_height
+        if task.footholds is not None:  # above the higher of the surfaces it leaves and lands on
+            lo = lo + np.array([neighbour_heights(layout, task.footholds, p, j) for p, j in zip(wp, wj, strict=True)])
+            lo = lo.reshape(-1, 1)
+        return [Group("swing_height", [(Order.SWING, p, j) for p, _, j in swing], 1, lo, np.inf,
                       lambda ev: ev.pK[wk, wj, 2][:, None],
                       [(layout.s_cols[wk], lambda ev: ev.JK[wk, wj, 2][:, None])])]  # fmt: skip

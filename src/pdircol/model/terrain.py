@@ -1,0 +1,196 @@
+"""The ground the robot walks on: flat ground at z = 0 (the default), axis-aligned boxes standing on it and gaps
+cut out of it. The one owner of the terrain's geometry for the planner, the checks, the simulator and the viewer.
+
+Heights are those of the foot frames (the planner's contact points): a box of ``height`` 0.15 puts a standing foot's
+contact frame at z = 0.15, as the ground puts it at 0. The height at ``(x, y)`` is the highest surface there; in a
+gap (and outside every box when ``ground = false``) there is no surface: no foothold, and no floor to hit.
+
+Two views serve the NLP (paper eq. 18, 26, extended to terrain):
+
+* footholds: a stance foot stands on one *assigned* surface, inside a convex region of it (its rectangle shrunk by
+  :data:`EDGE_MARGIN`, or for the ground the side of every box and gap that the foot is on), at that surface's
+  height: linear constraints;
+* clearance: a foot in the air stays above :meth:`Terrain.clearance_height`, a smooth field that covers every box
+  (the sum of smoothed box indicators times their heights: the true height on every box, up to ``SMOOTH_SHIFT``
+  beyond an edge, exactly 0 on open ground), so that the derivatives IPOPT sees exist everywhere.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+EDGE_MARGIN = 0.06  # m, a foothold keeps this far from the edges of its surface (boxes and gaps)
+SMOOTH_WIDTH = 0.003  # m, the edge width of the smoothed box indicator
+SMOOTH_SHIFT = 10 * SMOOTH_WIDTH  # m, how far the smoothed box reaches beyond the true edge (indicator >= 0.99995)
+
+
+@dataclass(frozen=True)
+class Box:
+    """An axis-aligned block on the ground: ``x = [lo, hi]``, ``y = [lo, hi]`` (m), top at ``height`` (m)."""
+
+    x: tuple[float, float]
+    y: tuple[float, float]
+    height: float
+
+    def contains(self, px, py, margin: float = 0.0):
+        return (px >= self.x[0] - margin) & (px <= self.x[1] + margin) & (py >= self.y[0] - margin) & (
+            py <= self.y[1] + margin)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Gap:
+    """A region without ground: ``x = [lo, hi]``, ``y = [lo, hi]`` (m, ``[-inf, inf]`` allowed)."""
+
+    x: tuple[float, float]
+    y: tuple[float, float]
+
+    def contains(self, px, py, margin: float = 0.0):
+        return (px >= self.x[0] - margin) & (px <= self.x[1] + margin) & (py >= self.y[0] - margin) & (
+            py <= self.y[1] + margin)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Region:
+    """Where a stance foot may stand: ``x``, ``y`` bounds (a rectangle, possibly unbounded) and the height there.
+    ``surface``: -1 for the ground, else the index of the box."""
+
+    x: tuple[float, float]
+    y: tuple[float, float]
+    height: float
+    surface: int
+
+
+@dataclass(frozen=True)
+class Terrain:
+    ground: bool = True
+    boxes: tuple[Box, ...] = field(default_factory=tuple)
+    gaps: tuple[Gap, ...] = field(default_factory=tuple)
+
+    @property
+    def flat(self) -> bool:
+        """Flat ground everywhere (the planner then builds exactly its flat-ground problem)."""
+        return self.ground and not self.boxes and not self.gaps
+
+    # the true terrain -----------------------------------------------------------------------------
+    def surface(self, px: float, py: float) -> int | None:
+        """The surface at ``(px, py)``: the index of the highest box there, -1 for the ground, None for none."""
+        best, h = None, -math.inf
+        for i, b in enumerate(self.boxes):
+            if b.contains(px, py) and b.height > h:
+                best, h = i, b.height
+        if best is None and self.ground and not any(g.contains(px, py) for g in self.gaps):
+            return -1
+        return best
+
+    def height(self, px, py) -> np.ndarray:
+        """The height of the highest surface at each point (-inf where there is none)."""
+        px, py = np.broadcast_arrays(np.asarray(px, dtype=float), np.asarray(py, dtype=float))
+        h = np.full(px.shape, 0.0 if self.ground else -np.inf)
+        for g in self.gaps if self.ground else ():
+            h = np.where(g.contains(px, py), -np.inf, h)
+        for b in self.boxes:
+            h = np.where(b.contains(px, py), np.maximum(h, b.height), h)
+        return h
+
+    def surface_height(self, surface: int) -> float:
+        return 0.0 if surface == -1 else self.boxes[surface].height
+
+    # footholds ------------------------------------------------------------------------------------
+    def region(self, px: float, py: float, margin: float = EDGE_MARGIN) -> Region | None:
+        """The foothold region of the surface at ``(px, py)``: a box's rectangle shrunk by ``margin``, or for the
+        ground the side of every box and gap the point is on (the one with the most room), kept ``margin`` away.
+        None when there is no surface there."""
+        s = self.surface(px, py)
+        if s is None:
+            return None
+        if s >= 0:
+            b = self.boxes[s]
+            return Region((b.x[0] + margin, b.x[1] - margin), (b.y[0] + margin, b.y[1] - margin), b.height, s)
+        x_lo, x_hi, y_lo, y_hi = -np.inf, np.inf, -np.inf, np.inf
+        for obstacle in (*self.boxes, *self.gaps):
+            sides = [  # (room on that side, the bound it sets)
+                (obstacle.x[0] - px, ("x_hi", obstacle.x[0] - margin)),
+                (px - obstacle.x[1], ("x_lo", obstacle.x[1] + margin)),
+                (obstacle.y[0] - py, ("y_hi", obstacle.y[0] - margin)),
+                (py - obstacle.y[1], ("y_lo", obstacle.y[1] + margin)),
+            ]
+            _, (which, value) = max(sides, key=lambda item: item[0])
+            if which == "x_hi":
+                x_hi = min(x_hi, value)
+            elif which == "x_lo":
+                x_lo = max(x_lo, value)
+            elif which == "y_hi":
+                y_hi = min(y_hi, value)
+            else:
+                y_lo = max(y_lo, value)
+        return Region((x_lo, x_hi), (y_lo, y_hi), 0.0, -1)
+
+    def nearest_foothold(self, px: float, py: float, margin: float = EDGE_MARGIN) -> tuple[float, float]:
+        """The point nearest to ``(px, py)`` inside some foothold region (the point itself if it is in one)."""
+        candidates = []
+        for x, y in [(px, py), *self._escape_points(px, py, margin)]:
+            r = self.region(x, y, margin)
+            if r is None or r.x[0] > r.x[1] or r.y[0] > r.y[1]:
+                continue
+            cx, cy = float(np.clip(px, *r.x)), float(np.clip(py, *r.y))
+            if self.surface(cx, cy) == r.surface:
+                candidates.append((math.hypot(cx - px, cy - py), cx, cy))
+        if not candidates:
+            return px, py
+        _, cx, cy = min(candidates)
+        return cx, cy
+
+    def _escape_points(self, px, py, margin):
+        """Points just outside every box and gap edge near ``(px, py)`` (candidates for a nearer foothold)."""
+        d = margin + 1e-3
+        for o in (*self.boxes, *self.gaps):
+            for x, y in ((o.x[0] - d, py), (o.x[1] + d, py), (px, o.y[0] - d), (px, o.y[1] + d),
+                         (o.x[0] + d, py), (o.x[1] - d, py), (px, o.y[0] + d), (px, o.y[1] - d)):  # fmt: skip
+                if math.isfinite(x) and math.isfinite(y):
+                    yield x, y
+
+    # clearance ------------------------------------------------------------------------------------
+    def clearance_height(self, px, py):
+        """Smooth height field ``h >= height`` for feet in the air, and its gradient: ``(h, dh/dx, dh/dy)``.
+
+        ``h = sum_i H_i b_i(x, y)`` with ``b_i`` the product of four logistic edges of box ``i``, shifted
+        :data:`SMOOTH_SHIFT` outwards (so that ``b_i >= 0.9998`` on the box). Exact on open ground (0) and on an
+        isolated box; where the smoothed edges of two boxes overlap (within ``SMOOTH_SHIFT`` of a shared edge) it
+        is their sum: more clearance, never less. Gaps do not lower it: feet do not dip into gaps.
+        """
+        px, py = np.asarray(px, dtype=float), np.asarray(py, dtype=float)
+        w, sh = SMOOTH_WIDTH, SMOOTH_SHIFT
+        terms, dterms_x, dterms_y = [np.zeros(px.shape)], [np.zeros(px.shape)], [np.zeros(px.shape)]
+        for b in self.boxes:
+            ex = [_sigmoid((px - b.x[0] + sh) / w), _sigmoid((b.x[1] + sh - px) / w)]
+            ey = [_sigmoid((py - b.y[0] + sh) / w), _sigmoid((b.y[1] + sh - py) / w)]
+            ind = ex[0] * ex[1] * ey[0] * ey[1]
+            dx = ey[0] * ey[1] * (ex[0] * (1 - ex[0]) * ex[1] - ex[0] * ex[1] * (1 - ex[1])) / w
+            dy = ex[0] * ex[1] * (ey[0] * (1 - ey[0]) * ey[1] - ey[0] * ey[1] * (1 - ey[1])) / w
+            terms.append(b.height * ind)
+            dterms_x.append(b.height * dx)
+            dterms_y.append(b.height * dy)
+        return sum(terms), sum(dterms_x), sum(dterms_y)
+
+    # files ----------------------------------------------------------------------------------------
+    def as_dict(self) -> dict:
+        """The resolved description, with the keys of the task file's ``[terrain]`` table."""
+        return {"ground": self.ground,
+                "boxes": [{"x": list(b.x), "y": list(b.y), "height": b.height} for b in self.boxes],
+                "gaps": [{"x": list(g.x), "y": list(g.y)} for g in self.gaps]}  # fmt: skip
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Terrain:
+        return cls(bool(d.get("ground", True)),
+                   tuple(Box(tuple(b["x"]), tuple(b["y"]), float(b["height"])) for b in d.get("boxes", [])),
+                   tuple(Gap(tuple(g["x"]), tuple(g["y"])) for g in d.get("gaps", [])))  # fmt: skip
+
+
+FLAT = Terrain()
+
+
+def _sigmoid(z):
+    return 0.5 * (1.0 + np.tanh(0.5 * z))

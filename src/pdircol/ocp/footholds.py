@@ -1,0 +1,95 @@
+"""Footholds on terrain: every stance of every foot gets one surface, chosen once before the first solve.
+
+A stance *run* is a maximal sequence of phases in which a foot is in contact, named by ``(foot, first phase)`` (so
+that it is the same on every refined mesh). Its surface is the one under the initial guess's foothold
+(:mod:`pdircol.ocp.guess` puts footholds on surfaces, away from edges), and its region the convex part of that
+surface around it (:meth:`pdircol.model.terrain.Terrain.region`). Fixing the assignment makes every foothold
+constraint linear (the choice of surface is combinatorial; TOWR and Deits & Tedrake face the same choice).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import TaskError
+from ..model.terrain import Region, Terrain
+from .layout import Layout
+
+
+def stance_runs(contacts) -> list[tuple[int, int, int]]:
+    """``(foot, first phase, last phase)`` of every maximal run of phases with the foot in contact."""
+    runs = []
+    nfeet = len(contacts[0])
+    for j in range(nfeet):
+        p = 0
+        while p < len(contacts):
+            if contacts[p][j]:
+                e = p
+                while e + 1 < len(contacts) and contacts[e + 1][j]:
+                    e += 1
+                runs.append((j, p, e))
+                p = e + 1
+            else:
+                p += 1
+    return runs
+
+
+def assign(terrain: Terrain, contacts, feet, holds: dict) -> dict:
+    """The region of every stance run from the guess's footholds ``holds[(foot, first phase)] = (x, y)``.
+
+    The first stance of every foot (the start) must be on the ground: the robot starts standing at the origin.
+    """
+    out = {}
+    for j, p0, _ in stance_runs(contacts):
+        x, y = holds[(j, p0)]
+        region = terrain.region(x, y)
+        if p0 == 0:
+            if terrain.surface(x, y) != -1:
+                raise TaskError("terrain", f"the robot starts standing on the ground at the origin, but {feet[j]} "
+                                f"(x={x:.2f}, y={y:.2f}) is over a box or a gap; move them")  # fmt: skip
+            region = Region((x, x), (y, y), 0.0, -1)  # where it stands
+        if region is None or region.x[0] > region.x[1] or region.y[0] > region.y[1]:
+            raise TaskError("terrain", f"no foothold for {feet[j]} near x={x:.2f}, y={y:.2f} in phase {p0} "
+                            "(a gap, or a surface narrower than two edge margins); move the goal or the terrain")
+        out[(j, p0)] = region
+    return out
+
+
+def run_of_knot(layout: Layout) -> dict:
+    """``(knot, foot) -> (foot, first phase)`` for every knot at which a foot is on its surface: in stance, at the
+    pre-impact knot of its landing and at the post-switch knot of its lift-off (same ``q`` as the knot before)."""
+    first = {}
+    for j, p0, p1 in stance_runs(layout.contacts):
+        for p in range(p0, p1 + 1):
+            for k in layout.phase_knots[p]:
+                first[(int(k), j)] = (j, p0)
+        if p0 > 0:
+            first[(int(layout.phase_knots[p0 - 1][-1]), j)] = (j, p0)
+        if p1 + 1 < layout.n_phases:
+            first[(int(layout.phase_knots[p1 + 1][0]), j)] = (j, p0)
+    return first
+
+
+def knot_heights(layout: Layout, footholds: dict | None):
+    """``(K, nfeet)``: the height of the surface a foot stands on (or lands on, at a pre-impact knot); NaN where
+    the foot is in the air. All zero without terrain (flat ground)."""
+    h = np.full((layout.n_knots, layout.nfeet), np.nan)
+    if footholds is None:
+        h[:] = np.where(layout.contact, 0.0, np.nan)
+        for (k, j) in run_of_knot(layout):
+            h[k, j] = 0.0
+        return h
+    for (k, j), run in run_of_knot(layout).items():
+        h[k, j] = footholds[run].height
+    return h
+
+
+def neighbour_heights(layout: Layout, footholds: dict | None, p: int, j: int) -> float:
+    """The higher of the surfaces foot ``j`` leaves before and lands on after swing phase ``p`` (0 on flat)."""
+    if footholds is None:
+        return 0.0
+    runs = sorted(((p0, r) for (jj, p0), r in footholds.items() if jj == j), key=lambda item: item[0])
+    prev = [r.height for p0, r in runs if p0 < p][-1:]
+    nxt = [r.height for p0, r in runs if p0 > p][:1]
+    hs = prev + nxt
+    return max(hs) if hs else 0.0
