@@ -45,6 +45,7 @@ class Evaluation:
     pK: np.ndarray  # (K, nf, 3) foot positions
     velK: np.ndarray  # (K, nf, 3) foot velocities
     impacts: dict  # boundary index -> ImpactMap values (v+, ...)
+    pC: np.ndarray | None = None  # (M, nf, 3) foot positions at the interval midpoints (on terrain only)
     # derivatives
     FK: np.ndarray | None = None  # (K, nx, nw) [df/dx df/du] at the knots
     LK: list | None = None  # per phase [dlam/dx dlam/du]
@@ -60,6 +61,7 @@ class Evaluation:
     D_l: np.ndarray | None = None  # (M, nx, nw) d defect / d w_l
     D_r: np.ndarray | None = None
     D_dt: np.ndarray | None = None  # (M, nx)
+    JC: np.ndarray | None = None  # (M, nf, 3, nv) d midpoint foot position / d s_c (on terrain only)
     memo: dict = field(default_factory=dict)  # shared intermediate results of the constraint sets at this y
 
     @property
@@ -89,6 +91,7 @@ class Evaluator:
         self.kinematics = FootKinematics(robot)
         # (knot, foot) where a constraint needs the foot velocity's derivative w.r.t. s (set by the transcription)
         self.velocity_derivatives = np.zeros((layout.n_knots, layout.nfeet), dtype=bool)
+        self.midpoint_feet = False  # also the feet at the interval midpoints (clearance over terrain)
         self._key = None
         self._last = None
 
@@ -137,8 +140,11 @@ class Evaluator:
         pK, velK, _, _, _ = self.kinematics.evaluate(S, V, False, q=qK)
         impacts = {bi: self.impact[b.new].evaluate(S[b.k_minus], V[b.k_minus], False, q=qK[b.k_minus])
                    for bi, b in enumerate(lay.boundaries) if b.landing}  # fmt: skip
-        return Evaluation(y, S, V, U, DT, base_K, qK, fK, lamK, Xc, Uc, base_C, qC, fC, lamC, defects, pK, velK,
-                          impacts)  # fmt: skip
+        ev = Evaluation(y, S, V, U, DT, base_K, qK, fK, lamK, Xc, Uc, base_C, qC, fC, lamC, defects, pK, velK,
+                        impacts)  # fmt: skip
+        if self.midpoint_feet:
+            ev.pC = self.kinematics.evaluate(Xc[:, :nv], Xc[:, nv:], False, q=qC)[0]
+        return ev
 
     def _add_derivatives(self, ev: Evaluation) -> None:
         """The dynamics again with derivatives (same values), feet, impacts, and the defects' chain rule."""
@@ -166,6 +172,10 @@ class Evaluator:
                    for bi, b in enumerate(lay.boundaries) if b.landing}  # fmt: skip
         ev.FK, ev.LK, ev.FC, ev.LC, ev.JK, ev.WsK, ev.WvK, ev.impact_derivatives = FK, LK, FC, LC, JK, WsK, WvK, impacts
         self._chain_rule(ev)
+        if self.midpoint_feet:
+            none = np.zeros((lay.n_intervals, lay.nfeet), dtype=bool)
+            ev.JC = self.kinematics.evaluate(Xc[:, :nv], Xc[:, nv:], True, velocity_derivatives=none, q=ev.qC,
+                                             Kinv=ev.base_C[3])[2]  # fmt: skip
 
     def _chain_rule(self, ev: Evaluation) -> None:
         """Hermite-Simpson chain rule (in place): derivatives of ``x_c`` and of the defects w.r.t. ``w_l``,

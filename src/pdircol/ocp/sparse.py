@@ -46,6 +46,7 @@ class BoundaryItem(IntEnum):
     GUARD = 3
     LIFTOFF = 4
     TOUCHDOWN_SPEED = 5
+    GUARD_APPROACH = 6
 
 
 @dataclass

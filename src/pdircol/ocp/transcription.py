@@ -58,6 +58,7 @@ class Transcription:
             self.task = task = dataclasses.replace(task, footholds=assign(task.terrain, task.contacts, robot.feet,
                                                                           holds))  # fmt: skip
         self.evaluator = Evaluator(lay, robot)
+        self.evaluator.midpoint_feet = not task.terrain.flat
         self.constraint_sets: list[ConstraintSet] = paper_constraints() + self.user_constraints
         groups = []
         for i, cs in enumerate(self.constraint_sets):

@@ -31,6 +31,8 @@ DEFAULT_GREY = (0.7, 0.7, 0.69, 1.0)
 TRACK_COLOR = (0.2, 0.4, 0.95, 0.35)
 CONTACT_COLOR = (0.85, 0.1, 0.1, 1.0)
 FORCE_COLOR = (0.95, 0.55, 0.1, 1.0)
+TERRAIN_COLOR = (0.62, 0.55, 0.45, 1.0)
+GAP_COLOR = (0.25, 0.25, 0.27, 1.0)
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -186,6 +188,21 @@ def _placements(robot, vm, geoms, copies, times, t_plan, contact, forces, n_inst
     return frames, base, near, (lo, hi)
 
 
+def _terrain_blocks(terrain, extent: float = 20.0) -> list:
+    """Static drawn blocks of the terrain: ``(placement of a unit cube, colour)`` for every box (from the ground,
+    at z = 0 under the foot frames, to its height) and a dark sheet over every gap."""
+    out = []
+    for b in terrain.boxes:
+        size = np.array([b.x[1] - b.x[0], b.y[1] - b.y[0], b.height])
+        centre = np.array([(b.x[0] + b.x[1]) / 2, (b.y[0] + b.y[1]) / 2, b.height / 2])
+        out.append((_affine(np.diag(size), centre), TERRAIN_COLOR))
+    for g in terrain.gaps:
+        x, y = np.clip(g.x, -extent, extent), np.clip(g.y, -extent, extent)
+        size = np.array([x[1] - x[0], y[1] - y[0], 0.002])
+        out.append((_affine(np.diag(size), np.array([(x[0] + x[1]) / 2, (y[0] + y[1]) / 2, 0.0015])), GAP_COLOR))
+    return out
+
+
 def write_viewer(run_dir, fps: float = 50, max_triangles: int = 60000) -> Path:
     """Write ``run_dir/motion.html`` (plan, and MuJoCo track if ``track.npz`` exists); return its path."""
     if not fps > 0:
@@ -214,8 +231,14 @@ def write_viewer(run_dir, fps: float = 50, max_triangles: int = 60000) -> Path:
     copies = [_resample(model, t_plan, q_plan, times)]
     if track is not None:
         copies.append(_resample(model, track[0], track[1], times))
+    blocks = _terrain_blocks(plan.terrain)
+    cube = _add_mesh(mesh_list, *meshes.box(np.full(3, 0.5))) if blocks else None
+    n_robot = len(instances)
+    instances += [{"mesh": cube, "color": list(color), "group": "terrain"} for _, color in blocks]
     frames, base, near, (lo, hi) = _placements(robot, vm, geoms, copies, times, t_plan, contact, forces,
                                                len(instances))  # fmt: skip
+    for i, (placement, _) in enumerate(blocks):
+        frames[:, n_robot + i] = placement
     if not np.all(np.isfinite(lo)):
         lo, hi = base[0] - 0.3, base[0] + 0.3
     radius = max(float(np.linalg.norm(hi - lo)) / 2 + 0.15, 0.3)

@@ -84,20 +84,39 @@ class ImpulseBound(ConstraintSet):
 
 class LandingGuard(ConstraintSet):
     """Guard (eq. 18): a landing foot is on the ground at the switch (``z <= limits.guard_tolerance``; the
-    penetration bound keeps it above)."""
+    penetration bound keeps it above).
+
+    On terrain, on its assigned surface, and approaching it (vertical velocity <= 0 at the pre-impact knot, the
+    guard crossed from above; rows ``guard_approach``): a foot that arrived rising would have dipped below the
+    surface just before, between the collocation points.
+    """
 
     name = "guard"
 
-    def groups(self, layout, task, robot):
+    def _points(self, layout):
         km, _ = _switch_knots(layout)
         guards = landing_feet(layout)
-        gk, gj = km[[bi for bi, _ in guards]], np.array([j for _, j in guards], dtype=int)
+        return guards, km[[bi for bi, _ in guards]], np.array([j for _, j in guards], dtype=int)
+
+    def velocity_points(self, layout, task, robot):
+        if task.footholds is None:
+            return super().velocity_points(layout, task, robot)
+        return self._points(layout)[1:]
+
+    def groups(self, layout, task, robot):
+        guards, gk, gj = self._points(layout)
         hi = task.guard_tolerance
         if task.footholds is not None:  # on terrain: the surface the foot lands on
             hi = hi + np.array([[task.footholds[(j, bi + 1)].height] for bi, j in guards]).reshape(-1, 1)
-        return [Group("guard", [_key(bi, BoundaryItem.GUARD, j) for bi, j in guards], 1, -np.inf,
-                      hi, lambda ev: ev.pK[gk, gj, 2][:, None],
-                      [(layout.s_cols[gk], lambda ev: ev.JK[gk, gj, 2][:, None])])]  # fmt: skip
+        out = [Group("guard", [_key(bi, BoundaryItem.GUARD, j) for bi, j in guards], 1, -np.inf,
+                     hi, lambda ev: ev.pK[gk, gj, 2][:, None],
+                     [(layout.s_cols[gk], lambda ev: ev.JK[gk, gj, 2][:, None])])]  # fmt: skip
+        if task.footholds is not None:
+            out.append(Group("guard_approach", [_key(bi, BoundaryItem.GUARD_APPROACH, j) for bi, j in guards], 1,
+                             -np.inf, 0.0, lambda ev: ev.velK[gk, gj, 2][:, None],
+                             [(layout.s_cols[gk], lambda ev: ev.WsK[gk, gj, 2][:, None]),
+                              (layout.v_cols[gk], lambda ev: ev.WvK[gk, gj, 2][:, None])]))  # fmt: skip
+        return out
 
 
 class TouchdownSpeed(ConstraintSet):

@@ -108,12 +108,49 @@ class Penetration(ConstraintSet):
             J = ev.JK[ak, aj]
             return (J[:, 2] - hx[:, None] * J[:, 0] - hy[:, None] * J[:, 1])[:, None, :]
 
-        return [Group("penetration", [(Order.PENETRATION, int(k), int(j)) for k, j in zip(sk, sj, strict=True)], 1,
+        return [*self._midpoints(layout, task),
+                Group("penetration", [(Order.PENETRATION, int(k), int(j)) for k, j in zip(sk, sj, strict=True)], 1,
                       (h[sk, sj] - tol)[:, None], np.inf, lambda ev: ev.pK[sk, sj, 2][:, None],
                       [(layout.s_cols[sk], lambda ev: ev.JK[sk, sj, 2][:, None, :])]),
                 Group("clearance", [(Order.PENETRATION, int(k), int(j)) for k, j in zip(ak, aj, strict=True)], 1,
                       -tol, np.inf, lambda ev: (ev.pK[ak, aj, 2] - clearance(ev)[0])[:, None],
                       [(layout.s_cols[ak], clearance_jacobian)])]  # fmt: skip
+
+
+    def _midpoints(self, layout, task):
+        """Feet in the air at the interval midpoints (through ``x_c``: the Hermite-Simpson chain rule)."""
+        nv, terrain = layout.nv, task.terrain
+        pairs = [(int(m), j) for m in range(layout.n_intervals) for j in range(layout.nfeet)
+                 if not layout.contacts[layout.interval_phase[m]][j]]  # fmt: skip
+        if not pairs:
+            return []
+        mm, jj = np.array([m for m, _ in pairs]), np.array([j for _, j in pairs])
+        kl = layout.interval_left[mm]
+
+        def clearance(ev):
+            memo = ev.memo.get("clearance_mid")
+            if memo is None:
+                p = ev.pC[mm, jj]
+                memo = ev.memo["clearance_mid"] = terrain.clearance_height(p[:, 0], p[:, 1])
+            return memo
+
+        def row(ev):  # d (z - h) / d s_c, (n, nv)
+            _, hx, hy = clearance(ev)
+            J = ev.JC[mm, jj]
+            return J[:, 2] - hx[:, None] * J[:, 0] - hy[:, None] * J[:, 1]
+
+        def d_left(ev):
+            return np.einsum("ni,nic->nc", row(ev), ev.dcl[mm, :nv])[:, None]
+
+        def d_right(ev):
+            return np.einsum("ni,nic->nc", row(ev), ev.dcr[mm, :nv])[:, None]
+
+        def d_step(ev):
+            return np.einsum("ni,ni->n", row(ev), ev.dcdt[mm, :nv])[:, None, None]
+
+        return [Group("clearance_mid", [(Order.PENETRATION, -1, m, j) for m, j in pairs], 1,
+                      -task.penetration_tolerance, np.inf, lambda ev: (ev.pC[mm, jj, 2] - clearance(ev)[0])[:, None],
+                      [(layout.w_cols[kl], d_left), (layout.w_cols[kl + 1], d_right), (layout.dt_cols[mm], d_step)])]
 
 
 class StanceDrift(ConstraintSet):
