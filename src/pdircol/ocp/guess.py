@@ -16,10 +16,11 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from ..errors import TaskError
 from ..model.coordinates import from_pinocchio, to_pinocchio
 from ..model.posture import inverse_kinematics, quasi_static_torque
 from ..model.robot import Robot
-from ..model.terrain import FLAT, Terrain
+from ..model.terrain import EDGE_MARGIN, FLAT, Terrain
 from .layout import Layout
 
 DEFAULT_SWING_HEIGHT = 0.05
@@ -100,7 +101,7 @@ def foot_targets(layout: Layout, robot: Robot, s_start: np.ndarray, base: np.nda
     return out
 
 
-def onto_terrain(layout: Layout, targets: np.ndarray, kt: np.ndarray, height: float, terrain: Terrain):
+def onto_terrain(layout: Layout, targets: np.ndarray, kt: np.ndarray, height: float, terrain: Terrain, feet=None):
     """Move the footholds of ``targets`` (in place) onto the terrain's surfaces (the nearest point of a foothold
     region, at its height) and lift the swing arcs over what lies between (the clearance field).
 
@@ -114,7 +115,12 @@ def onto_terrain(layout: Layout, targets: np.ndarray, kt: np.ndarray, height: fl
         for a, e in _runs(contact[:, j], True):
             x, y = (targets[a, j, :2] if a > 0 else targets[0, j, :2])
             if a > 0:
-                x, y = terrain.nearest_foothold(float(x), float(y))
+                x0, y0 = float(x), float(y)
+                x, y = terrain.nearest_foothold(x0, y0)
+                if e == K - 1 and np.hypot(x - x0, y - y0) > 2 * EDGE_MARGIN:  # the goal puts the foot there
+                    name = feet[j] if feet else f"foot {j}"
+                    raise TaskError("goal", f"no surface under {name} at the goal (x={x0:.2f}, y={y0:.2f}): the final "
+                                    "feet stand where the goal puts the base; move the goal or the terrain")
             z = float(terrain.height(x, y))
             targets[a : e + 1, j] = (x, y, z if np.isfinite(z) else 0.0)
             support[a : e + 1, j] = targets[a, j, 2]
@@ -185,7 +191,7 @@ def sketch(layout: Layout, robot: Robot, s_goal: np.ndarray, swing_height: float
     follow_feet(layout, s_stand, s_goal, base, targets, kt)
     holds = {}
     if not terrain.flat:
-        holds, support = onto_terrain(layout, targets, kt, height, terrain)
+        holds, support = onto_terrain(layout, targets, kt, height, terrain, robot.feet)
         base[:, 2] += support.mean(axis=1)
     S = np.empty((layout.n_knots, layout.nv))
     qj = s_stand[6:].copy()

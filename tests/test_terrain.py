@@ -1,0 +1,122 @@
+"""Terrain: the model (heights, footholds, clearance field), the NLP's terrain constraints against finite
+differences, bad terrain input, flat ground unchanged, and a plan over a gap checked against the true terrain."""
+
+import hashlib
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_transcription import _fd_check
+
+from pdircol.errors import TaskError
+from pdircol.model.terrain import EDGE_MARGIN, SMOOTH_SHIFT, Box, Gap, Terrain
+from pdircol.ocp.task import load_task, parse_task
+from pdircol.planner import build
+
+ROOT = Path(__file__).resolve().parents[1]
+FEET = ["lf_foot", "rf_foot", "lh_foot", "rh_foot"]
+
+
+def test_heights_regions_and_footholds():
+    t = Terrain(boxes=(Box((0.3, 0.6), (-1.0, 1.0), 0.1), Box((0.6, 0.9), (-1.0, 1.0), 0.2)),
+                gaps=(Gap((1.2, 1.5), (-np.inf, np.inf)),))  # fmt: skip
+    np.testing.assert_array_equal(t.height([0.0, 0.4, 0.75, 1.3, 2.0], 0.0), [0.0, 0.1, 0.2, -np.inf, 0.0])
+    assert t.surface(0.4, 0.0) == 0 and t.surface(0.0, 0.0) == -1 and t.surface(1.3, 0.0) is None
+    r = t.region(0.45, 0.2)
+    assert r.surface == 0 and r.x == (0.3 + EDGE_MARGIN, 0.6 - EDGE_MARGIN) and r.height == 0.1
+    g = t.region(1.0, 0.0)  # ground between the stairs and the gap: bounded by both
+    assert g.surface == -1 and g.x == (0.9 + EDGE_MARGIN, 1.2 - EDGE_MARGIN)
+    assert t.region(1.3, 0.0) is None
+    x, y = t.nearest_foothold(1.25, 0.0)  # in the gap: the nearest foothold beside it
+    assert x == pytest.approx(1.2 - EDGE_MARGIN) and y == 0.0
+
+
+def test_clearance_field_covers_the_terrain_and_has_its_gradient():
+    t = Terrain(boxes=(Box((0.3, 0.6), (-0.2, 0.2), 0.15), Box((0.6, 0.8), (-0.2, 0.2), 0.05)))
+    x, y = np.meshgrid(np.linspace(0.0, 1.0, 201), np.linspace(-0.4, 0.4, 81))
+    h, hx, hy = t.clearance_height(x, y)
+    true = t.height(x, y)
+    assert np.all(h >= true - 1e-4 * 0.15)  # covers every box (indicator >= 0.9998 on it)
+    open_ground = (x < 0.3 - 2 * SMOOTH_SHIFT) | (x > 0.8 + 2 * SMOOTH_SHIFT)
+    assert np.abs(h[open_ground]).max() < 1e-5  # (nearly) 0 away from the boxes
+    eps = 1e-7
+    px, py = np.array([0.29, 0.31, 0.605, 0.45]), np.array([0.0, 0.19, -0.21, 0.2])
+    _, gx, gy = t.clearance_height(px, py)
+    fx = (t.clearance_height(px + eps, py)[0] - t.clearance_height(px - eps, py)[0]) / (2 * eps)
+    fy = (t.clearance_height(px, py + eps)[0] - t.clearance_height(px, py - eps)[0]) / (2 * eps)
+    np.testing.assert_allclose(gx, fx, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(gy, fy, rtol=1e-5, atol=1e-6)
+
+
+def _doc(**terrain):
+    return {"name": "t", "robot": {"model": "hyq", "feet": FEET},
+            "phases": {"contacts": ["1111", "1001", "0000", "1111"], "nodes": 8},
+            "goal": {"x": [0.3, float("inf")]}, "limits": {"torque": 120.0}, "terrain": terrain}  # fmt: skip
+
+
+def test_terrain_constraints_match_finite_differences():
+    doc = _doc(boxes=[{"x": [0.55, 0.7], "y": [-1.0, 1.0], "height": 0.05}])
+    task = parse_task(doc)
+    tr, _ = _fd_check(task, {"clearance", "clearance_mid", "guard", "guard_approach", "foothold", "penetration"})
+    assert tr.task.footholds is not None
+
+
+@pytest.mark.parametrize("terrain, field, message", [
+    ({"boxes": [{"x": [0.3, 0.6], "y": [-1, 1], "height": 0.1}, {"x": [0.5, 0.9], "y": [-1, 1], "height": 0.2}]},
+     "terrain.boxes[1]", "overlaps boxes[0]"),
+    ({"boxes": [{"x": [0.3], "y": [-1, 1], "height": 0.1}]}, "terrain.boxes[0].x", "expected [lo, hi]"),
+    ({"boxes": [{"x": [0.3, 0.6], "y": [-1, 1]}]}, "terrain.boxes[0].height", "give the height"),
+    ({"boxes": {"x": [0.3, 0.6]}}, "terrain.boxes", "give a list of tables"),
+    ({"stairs": []}, "terrain.stairs", "unknown key"),
+    ({"gaps": [{"x": [0.6, 0.2]}]}, "terrain.gaps[0].x", "must be below"),
+])  # fmt: skip
+def test_bad_terrain_input_names_the_field(terrain, field, message):
+    with pytest.raises(TaskError, match=re.escape(message)) as exc:
+        parse_task(_doc(**terrain))
+    assert exc.value.field == field
+
+
+@pytest.mark.parametrize("terrain, message", [
+    ({"gaps": [{"x": [0.3, 0.45]}]}, "starts standing on the ground"),  # a front foot over the gap
+    ({"gaps": [{"x": [0.45, 5.0]}]}, "no surface under lf_foot at the goal"),  # nothing to land on ahead
+])  # fmt: skip
+def test_start_over_a_gap_and_a_goal_without_ground_are_rejected(terrain, message):
+    with pytest.raises(TaskError, match=message):
+        build(parse_task(_doc(**terrain)))
+
+
+def test_flat_ground_is_bit_for_bit_what_it_was():
+    """The NLP of two shipped flat tasks against values stored before terrain existed."""
+    ref = np.load(ROOT / "tests" / "data" / "flat_reference.npz")
+    for name in ("jump_forward", "trot"):
+        _, tr = build(load_task(ROOT / "tasks" / f"{name}.toml"))
+        y0 = tr.initial_guess()
+        np.testing.assert_array_equal(y0, ref[f"{name}_y0"])
+        y = y0 + 1e-3 * np.random.default_rng(0).standard_normal(len(y0)) * (tr.lb < tr.ub)
+        st = tr.constraint_structure()
+        digest = hashlib.sha1(st.rows.astype(np.int64).tobytes() + st.cols.astype(np.int64).tobytes()).hexdigest()
+        assert digest == str(ref[f"{name}_structure_sha1"])
+        np.testing.assert_array_equal(st.lo, ref[f"{name}_lo"])
+        np.testing.assert_array_equal(st.hi, ref[f"{name}_hi"])
+        np.testing.assert_array_equal(tr.constraint_values(y), ref[f"{name}_g"])
+        J = tr.constraint_jacobian(y)
+        np.testing.assert_array_equal([np.linalg.norm(J), np.abs(J).sum(), np.abs(J).max()],
+                                      ref[f"{name}_jacobian_norms"])  # fmt: skip
+
+
+@pytest.mark.slow
+def test_jump_over_the_gap_lands_beyond_it_and_stays_on_the_terrain(tmp_path):
+    from pdircol import rundir
+    from pdircol.planner import plan
+
+    p = plan(load_task(ROOT / "tasks" / "jump_over_gap.toml"), out=tmp_path, progress=False)
+    assert p.ok
+    c = p.report["checks"]
+    assert c["foot_on_surface_error_max_m"] <= 1e-3
+    assert c["penetration_max"] <= 2e-4 and c["penetration_max_dense"] <= 2e-4
+    assert c["swing_clearance_min_m"] >= -2e-4
+    feet = p.robot.foot_positions(p.trajectory.q[-1])
+    gap = p.task.terrain.gaps[0]
+    assert np.all(feet[:, 0] >= gap.x[1] + EDGE_MARGIN - 1e-3)  # all four feet beyond the gap and its margin
+    assert rundir.read_plan(tmp_path).terrain == p.task.terrain  # kept in trajectory.npz
