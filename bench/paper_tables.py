@@ -34,7 +34,8 @@ PAPER_TABLE_II = {
 }
 JUMPS = ["jump_forward", "jump_forward_04", "jump_forward_05", "jump_sideways", "jump_turn"]
 BEYOND = ["pace", "bound", "pronk", "anymal_trot", "anymal_jump", "go1_trot", "go1_jump"]
-ALL = ["walk", "trot", "trot_t1", "trot_t2", "trot_t3", *JUMPS, *BEYOND]
+TERRAIN = ["trot_onto_platform", "trot_over_beam", "jump_over_gap"]
+ALL = ["walk", "trot", "trot_t1", "trot_t2", "trot_t3", *JUMPS, *BEYOND, *TERRAIN]
 
 
 def run(name: str, runs: Path) -> dict:
@@ -63,7 +64,13 @@ def run(name: str, runs: Path) -> dict:
         "robot": task.robot,
         "rollout_position_m": rep["checks"]["rollout_position_error_max_m"],
         "rollout_velocity_m_s": rep["checks"]["rollout_velocity_error_max_m_s"],
+        "accurate": rep["accurate"],
     }  # fmt: skip
+    c = rep["checks"]
+    if "foot_on_surface_error_max_m" in c:
+        row.update(terrain=_terrain_cell(task.terrain), on_surface_m=c["foot_on_surface_error_max_m"],
+                   penetration_m=max(c["penetration_max"], c["penetration_max_dense"]),
+                   clearance_m=c["swing_clearance_min_m"])  # fmt: skip
     if rep["converged"]:
         m = track(out, TrackOptions(), progress=False, plot=True)
         row.update(
@@ -103,6 +110,12 @@ def _base_world_speed(q, v):
 
     return np.array([np.linalg.norm(pin.Quaternion(qq[3:7]).toRotationMatrix() @ vv[:3]) for qq, vv in zip(q, v,
                      strict=True)])  # fmt: skip
+
+
+def _terrain_cell(terrain) -> str:
+    parts = [f"box {b.x[1] - b.x[0]:.2f} m long, {100 * b.height:.0f} cm high at x={b.x[0]:.2f}" for b in terrain.boxes]
+    parts += [f"gap {g.x[1] - g.x[0]:.2f} m at x={g.x[0]:.3f}" for g in terrain.gaps]
+    return "; ".join(parts)
 
 
 def _fmt(x, spec=".3g"):
@@ -176,7 +189,16 @@ def markdown(rows: dict) -> str:
         lambda n, r: [r["robot"], r["nodes"], r["phases"], _steps(r), _fmt(r["solve_s"]), r["iterations"],
                       _fmt(r["converged"]), _rollout_cell(r), _track_cell(r)],
     )  # fmt: skip
-    return "\n".join((t1 + t2 + t3 + t4)[1:]) + "\n"
+    t5 = _table(
+        "**Terrain** (each from the default guess; feet against the true terrain at knots and 250 Hz samples)",
+        ["task", "terrain", "solve s", "iterations", "accurate", "stance foot off its surface mm",
+         "penetration mm", "min clearance in the air mm", "rollout pos / vel", "MuJoCo track"],
+        TERRAIN, rows,
+        lambda n, r: [r["terrain"], _fmt(r["solve_s"]), r["iterations"], _fmt(r["accurate"]),
+                      f"{1e3 * r['on_surface_m']:.2f}", f"{1e3 * r['penetration_m']:.2f}",
+                      f"{1e3 * r['clearance_m']:.2f}", _rollout_cell(r), _track_cell(r)],
+    )  # fmt: skip
+    return "\n".join((t1 + t2 + t3 + t4 + t5)[1:]) + "\n"
 
 
 def main():

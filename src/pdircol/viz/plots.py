@@ -148,6 +148,8 @@ def plot_plan(plan, robot, mu: float = friction.DEFAULT_FRICTION, track_log=None
     fig_data = _PlanFigures(_mpl(), plan, robot, t, q, v, tau, contact, z["forces"], list(robot.feet), outd,
                             d.name, mu, track_log)  # fmt: skip
     figures = (_plot_forces, _plot_base, _plot_feet, _plot_torques, _plot_constraints, _plot_friction)
+    if not plan.terrain.flat:
+        figures += (_plot_terrain,)
     return [draw(fig_data) for draw in figures]
 
 
@@ -264,6 +266,29 @@ def _plot_friction(fd: _PlanFigures):
     ax.legend(ncol=len(feet) + 1, fontsize=8)
     path = outd / "friction.png"
     _finish(fig, [ax], t, contact, path, f"{name}: friction-cone usage of the stance feet")
+    return path
+
+
+def _plot_terrain(fd: _PlanFigures):
+    """Foot heights against the terrain profile under them (side view, x-z), stance samples marked."""
+    plt, robot, q, contact, feet, outd, name = fd.plt, fd.robot, fd.q, fd.contact, fd.feet, fd.outd, fd.name
+    terrain = fd.z.terrain
+    P = np.array([robot.foot_positions(qq) for qq in q])
+    fig, axes = plt.subplots(len(feet), 1, figsize=(10, 1.9 * len(feet)), sharex=True, constrained_layout=True)
+    xs = np.linspace(P[..., 0].min() - 0.2, P[..., 0].max() + 0.2, 800)
+    for j, ax in enumerate(np.atleast_1d(axes)):
+        h = terrain.height(xs, np.full_like(xs, P[:, j, 1].mean()))
+        ax.fill_between(xs, np.where(np.isfinite(h), h, np.nan), -0.05, color="0.6", step="mid", label="terrain")
+        ax.plot(P[:, j, 0], P[:, j, 2], f"C{j}", lw=1.3, label=f"{feet[j]} (plan)")
+        ax.plot(P[contact[:, j], j, 0], P[contact[:, j], j, 2], "k.", ms=2, label="stance")
+        ax.set_ylabel("z [m]")
+        ax.set_ylim(-0.05, max(0.1, float(P[..., 2].max()) + 0.03))
+        ax.legend(ncol=3, fontsize=8, loc="upper left")
+    np.atleast_1d(axes)[-1].set_xlabel("x [m] (terrain along each foot's mean y)")
+    fig.suptitle(f"{name}: foot heights over the terrain")
+    path = outd / "terrain.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
     return path
 
 
