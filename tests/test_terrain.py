@@ -120,3 +120,10 @@ def test_jump_over_the_gap_lands_beyond_it_and_stays_on_the_terrain(tmp_path):
     gap = p.task.terrain.gaps[0]
     assert np.all(feet[:, 0] >= gap.x[1] + EDGE_MARGIN - 1e-3)  # all four feet beyond the gap and its margin
     assert rundir.read_plan(tmp_path).terrain == p.task.terrain  # kept in trajectory.npz
+    assert [f["surface"] for f in p.report["footholds"]] == [-1] * 8 and p.report["terrain"]["gaps"]
+    from pdircol.tracking import track
+    from pdircol.viz.viewer import write_viewer
+
+    m = track(tmp_path, progress=False, plot=False)  # MuJoCo with the ground tiled around the gap
+    assert not m["fell"] and m["base_pos_err_final_m"] <= 0.05
+    assert '"group":"terrain"' in write_viewer(tmp_path, fps=10).read_text()

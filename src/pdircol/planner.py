@@ -299,6 +299,10 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
     extra = {"robot": task.robot, "warm_start": None if isinstance(start, Plan) or start is None else str(start),
              "friction": task.friction, "refinement": rounds, "accuracy": task.accuracy.as_dict(),
              "limits_used": limits_used(task, robot), "assumptions": list(robot.assumptions)}  # fmt: skip
+    if not task.terrain.flat:
+        extra["terrain"] = task.terrain.as_dict()
+        extra["footholds"] = [{"foot": robot.feet[j], "first_phase": p0, "surface": r.surface, "x": list(r.x),
+                               "y": list(r.y), "height": r.height} for (j, p0), r in sorted(task.footholds.items())]
     report = make_report(task, res, traj, checks, extra)
     report["accurate"] = accurate if res.converged else False
     if res.converged and not accurate:
