@@ -34,20 +34,32 @@ def stance_runs(contacts) -> list[tuple[int, int, int]]:
     return runs
 
 
-def assign(terrain: Terrain, contacts, feet, holds: dict) -> dict:
-    """The region of every stance run from the guess's footholds ``holds[(foot, first phase)] = (x, y)``.
+def start_height(terrain: Terrain, robot) -> float:
+    """The height of the one surface the robot stands on at the start (at the origin, in its standing pose): every
+    foot on a surface, all at the same height (else a :class:`TaskError`)."""
+    P = robot.foot_positions(robot.q_stand)
+    surfaces = [terrain.surface(float(x), float(y)) for x, y in P[:, :2]]
+    for name, s, (x, y) in zip(robot.feet, surfaces, P[:, :2], strict=True):
+        if s is None:
+            raise TaskError("terrain", f"the robot starts standing at the origin, but {name} (x={x:.2f}, y={y:.2f}) "
+                            "is over a gap; move the gap")  # fmt: skip
+    heights = {terrain.surface_height(s) for s in surfaces}
+    if len(heights) > 1:
+        raise TaskError("terrain", "the robot starts standing at the origin with its feet on surfaces of different "
+                        f"heights ({', '.join(f'{h:g}' for h in sorted(heights))} m); start on one surface")
+    return heights.pop()
 
-    The first stance of every foot (the start) must be on the ground: the robot starts standing at the origin.
-    """
+
+def assign(terrain: Terrain, contacts, feet, holds: dict, start_surfaces=None) -> dict:
+    """The region of every stance run from the guess's footholds ``holds[(foot, first phase)] = (x, y)``; the
+    first stance of every foot (the start) is where it stands (:func:`start_height`)."""
     out = {}
     for j, p0, _ in stance_runs(contacts):
         x, y = holds[(j, p0)]
         region = terrain.region(x, y)
         if p0 == 0:
-            if terrain.surface(x, y) != -1:
-                raise TaskError("terrain", f"the robot starts standing on the ground at the origin, but {feet[j]} "
-                                f"(x={x:.2f}, y={y:.2f}) is over a box or a gap; move them")  # fmt: skip
-            region = Region((x, x), (y, y), 0.0, -1)  # where it stands
+            s = terrain.surface(x, y)
+            region = Region((x, x), (y, y), terrain.surface_height(s) if s is not None else 0.0, -1 if s is None else s)
         if region is None or region.x[0] > region.x[1] or region.y[0] > region.y[1]:
             raise TaskError("terrain", f"no foothold for {feet[j]} near x={x:.2f}, y={y:.2f} in phase {p0} "
                             "(a gap, or a surface narrower than two edge margins); move the goal or the terrain")

@@ -78,7 +78,8 @@ def foot_targets(layout: Layout, robot: Robot, s_start: np.ndarray, base: np.nda
                  height: float) -> np.ndarray:  # fmt: skip
     """Target position (K, nfeet, 3) of every foot: footholds in stance, arcs in swing."""
     r = robot
-    p0 = r.foot_positions(r.q_stand)  # (nfeet, 3), z = 0
+    p0 = r.foot_positions(r.q_stand)  # (nfeet, 3), z = 0 on the ground
+    p0[:, 2] += s_start[2] - r.q_stand[2]  # the start's surface (0 on the ground)
     pf = r.foot_positions(to_pinocchio(np.concatenate([base[-1], s_start[6:]])))
     pf[:, 2] = 0.0
     contact = layout.contact  # (K, nfeet)
@@ -180,10 +181,11 @@ def kinematic_guess(layout: Layout, robot: Robot, s_goal: np.ndarray, swing_heig
 
 
 def sketch(layout: Layout, robot: Robot, s_goal: np.ndarray, swing_height: float, dts: np.ndarray,
-           terrain: Terrain = FLAT) -> tuple[np.ndarray, dict]:  # fmt: skip
-    """:func:`kinematic_guess` and its footholds ``{(foot, first phase): (x, y)}`` (empty on flat ground)."""
+           terrain: Terrain = FLAT, s_start: np.ndarray | None = None) -> tuple[np.ndarray, dict]:  # fmt: skip
+    """:func:`kinematic_guess` and its footholds ``{(foot, first phase): (x, y)}`` (empty on flat ground);
+    ``s_start``: the start (default standing at the origin on the ground)."""
     r = robot
-    s_stand = from_pinocchio(robot.q_stand)
+    s_stand = from_pinocchio(robot.q_stand) if s_start is None else s_start
     kt = layout.knot_times(dts)
     base = base_path(layout, s_stand, s_goal, kt)
     height = swing_height if swing_height > 0 else DEFAULT_SWING_HEIGHT

@@ -24,7 +24,7 @@ from .constraints import ConstraintSet, paper_constraints
 from .costs import CostTerm, task_costs
 from .defaults import DERIVED, resolve
 from .evaluation import Evaluator
-from .footholds import assign
+from .footholds import assign, start_height
 from .guess import sketch
 from .layout import Layout
 from .mesh import Mesh
@@ -50,7 +50,8 @@ class Transcription:
         self.user_constraints, self.user_costs = list(constraints), list(costs)
         self.layout = lay = Layout(task.contacts, self.mesh.knots, robot.nv, robot.nu)
         self.n = lay.n
-        self.bounds = Bounds(lay, task, robot, self.mesh.dt_lo, self.mesh.dt_hi)
+        self.start_height = 0.0 if task.terrain.flat else start_height(task.terrain, robot)
+        self.bounds = Bounds(lay, task, robot, self.mesh.dt_lo, self.mesh.dt_hi, self.start_height)
         self.lb, self.ub = self.bounds.lo, self.bounds.hi
         self._guess = None
         if not task.terrain.flat and task.footholds is None:  # surfaces from the guess's footholds, once
@@ -99,7 +100,7 @@ class Transcription:
             need = max(t.phase_duration[0], t.flight_duration[0] if not any(t.contacts[p]) else 0.0)
             if len(iv) and dts[iv].sum() < need:
                 dts[iv] = np.minimum(need / len(iv) * 1.05, hi[iv])
-        return sketch(lay, self.robot, self.bounds.goal_target, t.swing_height, dts, t.terrain)
+        return sketch(lay, self.robot, self.bounds.goal_target, t.swing_height, dts, t.terrain, self.bounds.s_stand)
 
     # constraints ------------------------------------------------------------------------------------
     def constraint_structure(self) -> ConstraintStructure:
