@@ -94,50 +94,26 @@ class Penetration(ConstraintSet):
         kk, jj = kk.ravel(), jj.ravel()
         on = np.isfinite(h[kk, jj])
         sk, sj, ak, aj = kk[on], jj[on], kk[~on], jj[~on]
-        terrain = task.terrain
-
-        def clearance(ev):
-            memo = ev.memo.get("clearance")
-            if memo is None:
-                p = ev.pK[ak, aj]
-                memo = ev.memo["clearance"] = terrain.clearance_height(p[:, 0], p[:, 1])
-            return memo
-
-        def clearance_jacobian(ev):
-            _, hx, hy = clearance(ev)
-            J = ev.JK[ak, aj]
-            return (J[:, 2] - hx[:, None] * J[:, 0] - hy[:, None] * J[:, 1])[:, None, :]
-
+        knots = _Clearance(task.terrain, "clearance", lambda ev: ev.pK[ak, aj], lambda ev: ev.JK[ak, aj])
         return [*self._midpoints(layout, task),
                 Group("penetration", [(Order.PENETRATION, int(k), int(j)) for k, j in zip(sk, sj, strict=True)], 1,
                       (h[sk, sj] - tol)[:, None], np.inf, lambda ev: ev.pK[sk, sj, 2][:, None],
                       [(layout.s_cols[sk], lambda ev: ev.JK[sk, sj, 2][:, None, :])]),
                 Group("clearance", [(Order.PENETRATION, int(k), int(j)) for k, j in zip(ak, aj, strict=True)], 1,
-                      -tol, np.inf, lambda ev: (ev.pK[ak, aj, 2] - clearance(ev)[0])[:, None],
-                      [(layout.s_cols[ak], clearance_jacobian)])]  # fmt: skip
-
+                      -tol, np.inf, lambda ev: knots.value(ev)[:, None],
+                      [(layout.s_cols[ak], lambda ev: knots.row(ev)[:, None, :])])]  # fmt: skip
 
     def _midpoints(self, layout, task):
         """Feet in the air at the interval midpoints (through ``x_c``: the Hermite-Simpson chain rule)."""
-        nv, terrain = layout.nv, task.terrain
+        nv = layout.nv
         pairs = [(int(m), j) for m in range(layout.n_intervals) for j in range(layout.nfeet)
                  if not layout.contacts[layout.interval_phase[m]][j]]  # fmt: skip
         if not pairs:
             return []
         mm, jj = np.array([m for m, _ in pairs]), np.array([j for _, j in pairs])
         kl = layout.interval_left[mm]
-
-        def clearance(ev):
-            memo = ev.memo.get("clearance_mid")
-            if memo is None:
-                p = ev.pC[mm, jj]
-                memo = ev.memo["clearance_mid"] = terrain.clearance_height(p[:, 0], p[:, 1])
-            return memo
-
-        def row(ev):  # d (z - h) / d s_c, (n, nv)
-            _, hx, hy = clearance(ev)
-            J = ev.JC[mm, jj]
-            return J[:, 2] - hx[:, None] * J[:, 0] - hy[:, None] * J[:, 1]
+        mid = _Clearance(task.terrain, "clearance_mid", lambda ev: ev.pC[mm, jj], lambda ev: ev.JC[mm, jj])
+        row = mid.row  # d (z - h) / d s_c, (n, nv)
 
         def d_left(ev):
             return np.einsum("ni,nic->nc", row(ev), ev.dcl[mm, :nv])[:, None]
@@ -149,8 +125,31 @@ class Penetration(ConstraintSet):
             return np.einsum("ni,ni->n", row(ev), ev.dcdt[mm, :nv])[:, None, None]
 
         return [Group("clearance_mid", [(Order.PENETRATION, -1, m, j) for m, j in pairs], 1,
-                      -task.penetration_tolerance, np.inf, lambda ev: (ev.pC[mm, jj, 2] - clearance(ev)[0])[:, None],
+                      -task.penetration_tolerance, np.inf, lambda ev: mid.value(ev)[:, None],
                       [(layout.w_cols[kl], d_left), (layout.w_cols[kl + 1], d_right), (layout.dt_cols[mm], d_step)])]
+
+
+class _Clearance:
+    """``z - h(x, y)`` of feet above the terrain's clearance field and its derivative ``dz - h_x dx - h_y dy``
+    w.r.t. the coordinates of their Jacobian, from ``points(ev) (n, 3)`` and ``jacobian(ev) (n, 3, c)``."""
+
+    def __init__(self, terrain, key: str, points, jacobian):
+        self.terrain, self.key, self.points, self.jacobian = terrain, key, points, jacobian
+
+    def _field(self, ev):
+        memo = ev.memo.get(self.key)
+        if memo is None:
+            p = self.points(ev)
+            memo = ev.memo[self.key] = self.terrain.clearance_height(p[:, 0], p[:, 1])
+        return memo
+
+    def value(self, ev):
+        return self.points(ev)[:, 2] - self._field(ev)[0]
+
+    def row(self, ev):
+        _, hx, hy = self._field(ev)
+        J = self.jacobian(ev)
+        return J[:, 2] - hx[:, None] * J[:, 0] - hy[:, None] * J[:, 1]
 
 
 class StanceDrift(ConstraintSet):
