@@ -49,6 +49,31 @@ def test_clearance_field_covers_the_terrain_and_has_its_gradient():
     np.testing.assert_allclose(gy, fy, rtol=1e-5, atol=1e-6)
 
 
+def test_ramps_heights_normals_and_clearance():
+    t = parse_task(_doc(ramps=[{"x": [0.5, 1.5], "y": [-1, 1], "z": [0.0, 0.2]}])).terrain
+    (r,) = t.boxes
+    assert r.rise == 0.2 and r.slope == pytest.approx(0.2)
+    np.testing.assert_allclose(t.height([0.4, 0.5, 1.0, 1.5], 0.0), [0.0, 0.0, 0.1, 0.2])
+    R = t.surface_frame([0.0, 1.0], 0.0)
+    np.testing.assert_allclose(R[0, :, 2], [0, 0, 1])
+    np.testing.assert_allclose(R[1, :, 2], np.array([-0.2, 0, 1]) / np.hypot(0.2, 1))
+    np.testing.assert_allclose(R[1].T @ R[1], np.eye(3), atol=1e-15)
+    reg = t.region(1.0, 0.0)
+    assert reg.slope == pytest.approx(0.2) and reg.height_at(1.2) == pytest.approx(0.14)
+    x = np.linspace(0.0, 2.0, 401)
+    assert np.all(t.clearance_height(x, np.zeros_like(x))[0] >= t.height(x, 0.0) - 1e-4 * 0.2)
+    assert Terrain.from_dict(t.as_dict()) == t
+    with pytest.raises(TaskError, match="heights of the top at both ends"):
+        parse_task(_doc(ramps=[{"x": [0.5, 1.5], "y": [-1, 1], "z": 0.2}]))
+
+
+def test_ramp_constraints_match_finite_differences():
+    """The cones about the ramp's normal, the slanted guard and stance planes."""
+    doc = _doc(ramps=[{"x": [0.5, 2.0], "y": [-1.0, 1.0], "z": [0.0, 0.26]}])
+    tr, _ = _fd_check(parse_task(doc), {"friction_knot", "friction_mid", "guard", "penetration", "foothold"})
+    assert any(r.slope for r in tr.task.footholds.values())
+
+
 def _doc(**terrain):
     return {"name": "t", "robot": {"model": "hyq", "feet": FEET},
             "phases": {"contacts": ["1111", "1001", "0000", "1111"], "nodes": 8},

@@ -144,6 +144,7 @@ class Trajectory:
             for i in range(len(dense["t"]))
         )
         speed, drift, margin = 0.0, 0.0, np.inf
+        tilted = any(b.rise for b in self.terrain.boxes)  # cones about the surface normals (ramps)
         touchdown = {}
         for k in range(len(self.t)):
             mask = self.contacts[self.phase[k]]
@@ -155,9 +156,16 @@ class Trajectory:
                 touchdown.setdefault(key, p[j].copy())
                 drift = max(drift, float(np.linalg.norm(p[j] - touchdown[key])))
                 speed = max(speed, float(np.linalg.norm(vel[j])))
-                margin = min(margin, float(friction.margin(lam[k][i], mu)))
+                f = lam[k][i]
+                if tilted:
+                    f = self.terrain.surface_frame(p[j, 0], p[j, 1]).T @ f
+                margin = min(margin, float(friction.margin(f, mu)))
         stance_dense = dense["contact"]
-        m_dense = friction.margin(dense["forces"], mu)
+        forces = dense["forces"]
+        if tilted:
+            P = np.array([r.foot_positions(q) for q in dense["q"]])
+            forces = np.einsum("nfji,nfj->nfi", self.terrain.surface_frame(P[..., 0], P[..., 1]), forces)
+        m_dense = friction.margin(forces, mu)
         if stance_dense.any():
             margin = min(margin, float(m_dense[stance_dense].min()))
         if self.terrain.flat:

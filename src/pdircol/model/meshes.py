@@ -93,6 +93,17 @@ def geometry_mesh(geom):
     return None
 
 
+def prism(x, y, z_bottom: float, top_lo: float, top_hi: float):
+    """A box from ``z_bottom`` up to a top that rises linearly along x from ``top_lo`` to ``top_hi`` (a ramp),
+    ``(vertices, triangles)`` in world coordinates."""
+    (x0, x1), (y0, y1) = x, y
+    v = np.array([[x0, y0, z_bottom], [x1, y0, z_bottom], [x1, y1, z_bottom], [x0, y1, z_bottom],
+                  [x0, y0, top_lo], [x1, y0, top_hi], [x1, y1, top_hi], [x0, y1, top_lo]], dtype=float)  # fmt: skip
+    f = [(0, 2, 1), (0, 3, 2), (4, 5, 6), (4, 6, 7), (0, 1, 5), (0, 5, 4), (1, 2, 6), (1, 6, 5), (2, 3, 7),
+         (2, 7, 6), (3, 0, 4), (3, 4, 7)]  # fmt: skip
+    return v, np.array(f)
+
+
 def compact(v, f):
     used, inverse = np.unique(f.reshape(-1), return_inverse=True)
     return v[used], inverse.reshape(-1, 3)

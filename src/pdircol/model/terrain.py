@@ -1,5 +1,6 @@
-"""The ground the robot walks on: flat ground at z = 0 (the default), axis-aligned boxes standing on it and gaps
-cut out of it. The one owner of the terrain's geometry for the planner, the checks, the simulator and the viewer.
+"""The ground the robot walks on: flat ground at z = 0 (the default), axis-aligned boxes standing on it, ramps (boxes
+whose top rises linearly along x) and gaps cut out of it. The one owner of the terrain's geometry for the planner,
+the checks, the simulator and the viewer.
 
 Heights are those of the foot frames (the planner's contact points): a box of ``height`` 0.15 puts a standing foot's
 contact frame at z = 0.15, as the ground puts it at 0. The height at ``(x, y)`` is the highest surface there; in a
@@ -29,11 +30,25 @@ SMOOTH_SHIFT = 10 * SMOOTH_WIDTH  # m, how far the smoothed box reaches beyond t
 
 @dataclass(frozen=True)
 class Box:
-    """An axis-aligned block on the ground: ``x = [lo, hi]``, ``y = [lo, hi]`` (m), top at ``height`` (m)."""
+    """An axis-aligned block on the ground: ``x = [lo, hi]``, ``y = [lo, hi]`` (m), top at ``height`` (m) at ``x[0]``
+    rising by ``rise`` (m) to ``x[1]`` (a ramp; 0 for a box)."""
 
     x: tuple[float, float]
     y: tuple[float, float]
     height: float
+    rise: float = 0.0
+
+    @property
+    def slope(self) -> float:
+        return self.rise / (self.x[1] - self.x[0])
+
+    def top(self, px):
+        """The height of the top at ``px``."""
+        return self.height + self.slope * (np.asarray(px, dtype=float) - self.x[0]) if self.rise else self.height
+
+    @property
+    def top_max(self) -> float:
+        return self.height + max(self.rise, 0.0)
 
     def contains(self, px, py, margin: float = 0.0):
         return (px >= self.x[0] - margin) & (px <= self.x[1] + margin) & (py >= self.y[0] - margin) & (
@@ -54,13 +69,30 @@ class Gap:
 
 @dataclass(frozen=True)
 class Region:
-    """Where a stance foot may stand: ``x``, ``y`` bounds (a rectangle, possibly unbounded) and the height there.
-    ``surface``: -1 for the ground, else the index of the box."""
+    """Where a stance foot may stand: ``x``, ``y`` bounds (a rectangle, possibly unbounded) and the surface's height
+    there, ``height + slope (x - x_ref)``. ``surface``: -1 for the ground, else the index of the box."""
 
     x: tuple[float, float]
     y: tuple[float, float]
     height: float
     surface: int
+    slope: float = 0.0
+    x_ref: float = 0.0
+
+    def height_at(self, px):
+        return self.height + self.slope * (px - self.x_ref)
+
+    @property
+    def offset(self) -> float:
+        """``height - slope x_ref``: the surface is ``z = offset + slope x``."""
+        return self.height - self.slope * self.x_ref
+
+    @property
+    def top_max(self) -> float:
+        """The highest point of the region's surface."""
+        if not self.slope:
+            return self.height
+        return float(max(self.height_at(x) for x in self.x if np.isfinite(x)))
 
 
 @dataclass(frozen=True)
@@ -79,8 +111,8 @@ class Terrain:
         """The surface at ``(px, py)``: the index of the highest box there, -1 for the ground, None for none."""
         best, h = None, -math.inf
         for i, b in enumerate(self.boxes):
-            if b.contains(px, py) and b.height > h:
-                best, h = i, b.height
+            if b.contains(px, py) and b.top(px) > h:
+                best, h = i, float(b.top(px))
         if best is None and self.ground and not any(g.contains(px, py) for g in self.gaps):
             return -1
         return best
@@ -92,11 +124,23 @@ class Terrain:
         for g in self.gaps if self.ground else ():
             h = np.where(g.contains(px, py), -np.inf, h)
         for b in self.boxes:
-            h = np.where(b.contains(px, py), np.maximum(h, b.height), h)
+            h = np.where(b.contains(px, py), np.maximum(h, b.top(px)), h)
         return h
 
-    def surface_height(self, surface: int) -> float:
-        return 0.0 if surface == -1 else self.boxes[surface].height
+    def surface_height(self, surface: int, px: float = 0.0) -> float:
+        return 0.0 if surface == -1 else float(self.boxes[surface].top(px))
+
+    def surface_frame(self, px, py) -> np.ndarray:
+        """``(..., 3, 3)`` rotations whose third column is the normal of the surface at each point (world z on the
+        ground, boxes and gaps; tilted on ramps), the first the uphill tangent."""
+        px, py = np.broadcast_arrays(np.asarray(px, dtype=float), np.asarray(py, dtype=float))
+        slope = np.zeros(px.shape)
+        best = np.full(px.shape, -np.inf)
+        for b in self.boxes:
+            inside = b.contains(px, py) & (b.top(px) > best)
+            slope = np.where(inside, b.slope, slope)
+            best = np.where(inside, b.top(px), best)
+        return slope_frame(slope)
 
     # footholds ------------------------------------------------------------------------------------
     def region(self, px: float, py: float, margin: float = EDGE_MARGIN) -> Region | None:
@@ -108,7 +152,8 @@ class Terrain:
             return None
         if s >= 0:
             b = self.boxes[s]
-            return Region((b.x[0] + margin, b.x[1] - margin), (b.y[0] + margin, b.y[1] - margin), b.height, s)
+            return Region((b.x[0] + margin, b.x[1] - margin), (b.y[0] + margin, b.y[1] - margin), b.height, s,
+                          b.slope, b.x[0])  # fmt: skip
         x_lo, x_hi, y_lo, y_hi = -np.inf, np.inf, -np.inf, np.inf
         for obstacle in (*self.boxes, *self.gaps):
             sides = [  # (room on that side, the bound it sets)
@@ -170,26 +215,45 @@ class Terrain:
             ind = ex[0] * ex[1] * ey[0] * ey[1]
             dx = ey[0] * ey[1] * (ex[0] * (1 - ex[0]) * ex[1] - ex[0] * ex[1] * (1 - ex[1])) / w
             dy = ex[0] * ex[1] * (ey[0] * (1 - ey[0]) * ey[1] - ey[0] * ey[1] * (1 - ey[1])) / w
-            terms.append(b.height * ind)
-            dterms_x.append(b.height * dx)
-            dterms_y.append(b.height * dy)
+            # a ramp's top continues its plane over the smoothed edges, at least its lower end's height
+            top = np.clip(b.top(px), min(b.height, b.height + b.rise), b.top_max) if b.rise else b.height
+            dtop = np.where((px > b.x[0]) & (px < b.x[1]), b.slope, 0.0) if b.rise else 0.0
+            terms.append(top * ind)
+            dterms_x.append(top * dx + dtop * ind)
+            dterms_y.append(top * dy)
         return sum(terms), sum(dterms_x), sum(dterms_y)
 
     # files ----------------------------------------------------------------------------------------
     def as_dict(self) -> dict:
         """The resolved description, with the keys of the task file's ``[terrain]`` table."""
         return {"ground": self.ground,
-                "boxes": [{"x": list(b.x), "y": list(b.y), "height": b.height} for b in self.boxes],
+                "boxes": [{"x": list(b.x), "y": list(b.y), "height": b.height} for b in self.boxes if not b.rise],
+                "ramps": [{"x": list(b.x), "y": list(b.y), "z": [b.height, b.height + b.rise]} for b in self.boxes
+                          if b.rise],
                 "gaps": [{"x": list(g.x), "y": list(g.y)} for g in self.gaps]}  # fmt: skip
 
     @classmethod
     def from_dict(cls, d: dict) -> Terrain:
-        return cls(bool(d.get("ground", True)),
-                   tuple(Box(tuple(b["x"]), tuple(b["y"]), float(b["height"])) for b in d.get("boxes", [])),
+        boxes = [Box(tuple(b["x"]), tuple(b["y"]), float(b["height"])) for b in d.get("boxes", [])]
+        boxes += [Box(tuple(r["x"]), tuple(r["y"]), float(r["z"][0]), float(r["z"][1] - r["z"][0]))
+                  for r in d.get("ramps", [])]  # fmt: skip
+        return cls(bool(d.get("ground", True)), tuple(boxes),
                    tuple(Gap(tuple(g["x"]), tuple(g["y"])) for g in d.get("gaps", [])))  # fmt: skip
 
 
 FLAT = Terrain()
+
+
+def slope_frame(slope) -> np.ndarray:
+    """Rotations ``(..., 3, 3)``: columns the uphill tangent ``(1, 0, s)``, ``y`` and the normal ``(-s, 0, 1)``,
+    normalized, of a surface rising with ``slope`` along x."""
+    s = np.asarray(slope, dtype=float)
+    c = 1.0 / np.sqrt(1.0 + s * s)
+    R = np.zeros(s.shape + (3, 3))
+    R[..., 0, 0], R[..., 2, 0] = c, s * c
+    R[..., 1, 1] = 1.0
+    R[..., 0, 2], R[..., 2, 2] = -s * c, c
+    return R
 
 
 def _sigmoid(z):

@@ -43,7 +43,7 @@ def start_height(terrain: Terrain, robot) -> float:
         if s is None:
             raise TaskError("terrain", f"the robot starts standing at the origin, but {name} (x={x:.2f}, y={y:.2f}) "
                             "is over a gap; move the gap")  # fmt: skip
-    heights = {terrain.surface_height(s) for s in surfaces}
+    heights = {round(terrain.surface_height(s, float(x)), 12) for s, (x, _) in zip(surfaces, P[:, :2], strict=True)}
     if len(heights) > 1:
         raise TaskError("terrain", "the robot starts standing at the origin with its feet on surfaces of different "
                         f"heights ({', '.join(f'{h:g}' for h in sorted(heights))} m); start on one surface")
@@ -59,7 +59,9 @@ def assign(terrain: Terrain, contacts, feet, holds: dict, start_surfaces=None) -
         region = terrain.region(x, y)
         if p0 == 0:
             s = terrain.surface(x, y)
-            region = Region((x, x), (y, y), terrain.surface_height(s) if s is not None else 0.0, -1 if s is None else s)
+            h = terrain.surface_height(s, x) if s is not None else 0.0
+            slope = terrain.boxes[s].slope if s is not None and s >= 0 else 0.0
+            region = Region((x, x), (y, y), h, -1 if s is None else s, slope, x)
         if region is None or region.x[0] > region.x[1] or region.y[0] > region.y[1]:
             raise TaskError("terrain", f"no foothold for {feet[j]} near x={x:.2f}, y={y:.2f} in phase {p0} "
                             "(a gap, or a surface narrower than two edge margins); move the goal or the terrain")
@@ -82,18 +84,14 @@ def run_of_knot(layout: Layout) -> dict:
     return first
 
 
-def knot_heights(layout: Layout, footholds: dict | None):
-    """``(K, nfeet)``: the height of the surface a foot stands on (or lands on, at a pre-impact knot); NaN where
-    the foot is in the air. All zero without terrain (flat ground)."""
-    h = np.full((layout.n_knots, layout.nfeet), np.nan)
-    if footholds is None:
-        h[:] = np.where(layout.contact, 0.0, np.nan)
-        for (k, j) in run_of_knot(layout):
-            h[k, j] = 0.0
-        return h
+def knot_surfaces(layout: Layout, footholds: dict):
+    """``(offset, slope)``, each ``(K, nfeet)``: the plane ``z = offset + slope x`` of the surface a foot stands on
+    (or lands on, at a pre-impact knot, or leaves, at a post-switch knot); NaN where the foot is in the air."""
+    offset = np.full((layout.n_knots, layout.nfeet), np.nan)
+    slope = np.zeros((layout.n_knots, layout.nfeet))
     for (k, j), run in run_of_knot(layout).items():
-        h[k, j] = footholds[run].height
-    return h
+        offset[k, j], slope[k, j] = footholds[run].offset, footholds[run].slope
+    return offset, slope
 
 
 def neighbour_heights(layout: Layout, footholds: dict | None, p: int, j: int) -> float:
@@ -101,7 +99,7 @@ def neighbour_heights(layout: Layout, footholds: dict | None, p: int, j: int) ->
     if footholds is None:
         return 0.0
     runs = sorted(((p0, r) for (jj, p0), r in footholds.items() if jj == j), key=lambda item: item[0])
-    prev = [r.height for p0, r in runs if p0 < p][-1:]
-    nxt = [r.height for p0, r in runs if p0 > p][:1]
+    prev = [r.top_max for p0, r in runs if p0 < p][-1:]
+    nxt = [r.top_max for p0, r in runs if p0 > p][:1]
     hs = prev + nxt
     return max(hs) if hs else 0.0

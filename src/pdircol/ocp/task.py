@@ -279,10 +279,11 @@ def _entries(table: dict, key: str) -> list:
 
 
 def parse_terrain(table: dict) -> Terrain:
-    """``[terrain]``: ``ground`` (bool), ``boxes`` (``x``, ``y``, ``height``) and ``gaps`` (``x``, ``y``)."""
+    """``[terrain]``: ``ground`` (bool), ``boxes`` (``x``, ``y``, ``height``), ``ramps`` (``x``, ``y``, ``z``: the
+    top's height at both ends of ``x``) and ``gaps`` (``x``, ``y``)."""
     if not table:
         return FLAT
-    _check_keys(table, ("ground", "boxes", "gaps"), "terrain")
+    _check_keys(table, ("ground", "boxes", "ramps", "gaps"), "terrain")
     ground = table.get("ground", True)
     if not isinstance(ground, bool):
         raise TaskError("terrain.ground", "must be true or false")
@@ -296,12 +297,24 @@ def parse_terrain(table: dict) -> Terrain:
         if not math.isfinite(height):
             raise TaskError(f"{f}.height", "must be finite")
         boxes.append(Box(_range(e.get("x"), f"{f}.x", True), _range(e.get("y"), f"{f}.y", True), height))
+    names = [f"boxes[{i}]" for i in range(len(boxes))]
+    for i, e in enumerate(_entries(table, "ramps")):
+        f = f"terrain.ramps[{i}]"
+        _check_keys(e, ("x", "y", "z"), f)
+        z = e.get("z")
+        if not isinstance(z, list) or len(z) != 2:
+            raise TaskError(f"{f}.z", "give the heights of the top at both ends of x, e.g. z = [0.0, 0.18] (m)")
+        z0, z1 = _num(z[0], f"{f}.z"), _num(z[1], f"{f}.z")
+        if min(z0, z1) < 0 or max(z0, z1) <= 0 or not (math.isfinite(z0) and math.isfinite(z1)):
+            raise TaskError(f"{f}.z", "heights must be finite, >= 0 and not both 0")
+        boxes.append(Box(_range(e.get("x"), f"{f}.x", True), _range(e.get("y"), f"{f}.y", True), z0, z1 - z0))
+        names.append(f"ramps[{i}]")
     for i, a in enumerate(boxes):
         for j, b in enumerate(boxes[:i]):
             overlap = a.x[0] < b.x[1] and b.x[0] < a.x[1] and a.y[0] < b.y[1] and b.y[0] < a.y[1]
-            if overlap and a.height != b.height:
-                raise TaskError(f"terrain.boxes[{i}]", f"overlaps boxes[{j}] at another height; give boxes that do "
-                                "not overlap (a staircase: one box per step)")  # fmt: skip
+            if overlap and (a.height != b.height or a.rise or b.rise):
+                raise TaskError(f"terrain.{names[i]}", f"overlaps {names[j]} at another height; give boxes and "
+                                "ramps that do not overlap (a staircase: one box per step)")  # fmt: skip
     gaps = []
     for i, e in enumerate(_entries(table, "gaps")):
         f = f"terrain.gaps[{i}]"

@@ -193,6 +193,8 @@ def _terrain_blocks(terrain, extent: float = 20.0) -> list:
     at z = 0 under the foot frames, to its height) and a dark sheet over every gap."""
     out = []
     for b in terrain.boxes:
+        if b.rise:
+            continue  # ramps: meshes of their own (_ramp_meshes)
         size = np.array([b.x[1] - b.x[0], b.y[1] - b.y[0], b.height])
         centre = np.array([(b.x[0] + b.x[1]) / 2, (b.y[0] + b.y[1]) / 2, b.height / 2])
         out.append((_affine(np.diag(size), centre), TERRAIN_COLOR))
@@ -235,6 +237,11 @@ def write_viewer(run_dir, fps: float = 50, max_triangles: int = 60000) -> Path:
     cube = _add_mesh(mesh_list, *meshes.box(np.full(3, 0.5))) if blocks else None
     n_robot = len(instances)
     instances += [{"mesh": cube, "color": list(color), "group": "terrain"} for _, color in blocks]
+    for b in plan.terrain.boxes:  # ramps, in world coordinates (identity placement)
+        if b.rise:
+            instances.append({"mesh": _add_mesh(mesh_list, *meshes.prism(b.x, b.y, 0.0, b.height, b.height + b.rise)),
+                              "color": list(TERRAIN_COLOR), "group": "terrain"})
+            blocks.append((_affine(np.eye(3), np.zeros(3)), TERRAIN_COLOR))
     frames, base, near, (lo, hi) = _placements(robot, vm, geoms, copies, times, t_plan, contact, forces,
                                                len(instances))  # fmt: skip
     for i, (placement, _) in enumerate(blocks):

@@ -106,11 +106,18 @@ class LandingGuard(ConstraintSet):
     def groups(self, layout, task, robot):
         guards, gk, gj = self._points(layout)
         hi = task.guard_tolerance
-        if task.footholds is not None:  # on terrain: the surface the foot lands on
-            hi = hi + np.array([[task.footholds[(j, bi + 1)].height] for bi, j in guards]).reshape(-1, 1)
-        out = [Group("guard", [_key(bi, BoundaryItem.GUARD, j) for bi, j in guards], 1, -np.inf,
-                     hi, lambda ev: ev.pK[gk, gj, 2][:, None],
-                     [(layout.s_cols[gk], lambda ev: ev.JK[gk, gj, 2][:, None])])]  # fmt: skip
+        keys = [_key(bi, BoundaryItem.GUARD, j) for bi, j in guards]
+        if task.footholds is None:
+            out = [Group("guard", keys, 1, -np.inf, hi, lambda ev: ev.pK[gk, gj, 2][:, None],
+                         [(layout.s_cols[gk], lambda ev: ev.JK[gk, gj, 2][:, None])])]  # fmt: skip
+        else:  # on terrain: the plane z = offset + slope x of the surface the foot lands on
+            regions = [task.footholds[(j, bi + 1)] for bi, j in guards]
+            off = np.array([r.offset for r in regions]).reshape(-1, 1)
+            sl = np.array([r.slope for r in regions])
+            out = [Group("guard", keys, 1, -np.inf, hi + off,
+                         lambda ev: (ev.pK[gk, gj, 2] - sl * ev.pK[gk, gj, 0])[:, None],
+                         [(layout.s_cols[gk],
+                           lambda ev: (ev.JK[gk, gj, 2] - sl[:, None] * ev.JK[gk, gj, 0])[:, None])])]  # fmt: skip
         if task.footholds is not None:
             out.append(Group("guard_approach", [_key(bi, BoundaryItem.GUARD_APPROACH, j) for bi, j in guards], 1,
                              -np.inf, 0.0, lambda ev: ev.velK[gk, gj, 2][:, None],

@@ -6,7 +6,8 @@ from __future__ import annotations
 import numpy as np
 
 from ...model.friction import smoothed_cone
-from ..footholds import knot_heights, neighbour_heights
+from ...model.terrain import slope_frame
+from ..footholds import knot_surfaces, neighbour_heights
 from ..sparse import Group, Order, int_columns
 from .base import ConstraintSet
 
@@ -33,13 +34,22 @@ class FrictionCone(ConstraintSet):
     def groups(self, layout, task, robot):
         mu, nx = task.friction, layout.nx
         kl = layout.interval_left
+        frames = _surface_frames(layout, task)  # per phase: (nst, 3, 3) transposed surface frames, or None
 
-        def rows(lam):
-            return smoothed_cone(lam.reshape(lam.shape[0], -1, 3), mu)[0]
+        def rows(lam, p):
+            f = lam.reshape(lam.shape[0], -1, 3)
+            if frames[p] is not None:  # the forces in the surface frame: the cone about the normal
+                f = np.einsum("fij,nfj->nfi", frames[p], f)
+            return smoothed_cone(f, mu)[0]
 
-        def gradient(lam, dlam):
+        def gradient(lam, dlam, p):
             """Cone rows' derivatives ``(n, nst, c)`` from ``dlam (n, 3 nst, c)``, the forces' derivatives."""
-            grad = smoothed_cone(lam.reshape(lam.shape[0], -1, 3), mu)[1]
+            f = lam.reshape(lam.shape[0], -1, 3)
+            if frames[p] is not None:
+                f = np.einsum("fij,nfj->nfi", frames[p], f)
+            grad = smoothed_cone(f, mu)[1]
+            if frames[p] is not None:
+                grad = np.einsum("nfi,fij->nfj", grad, frames[p])
             n, nst = grad.shape[:2]
             return np.einsum("nfi,nfic->nfc", grad, dlam.reshape(n, nst, 3, -1))
 
@@ -48,7 +58,7 @@ class FrictionCone(ConstraintSet):
             memo = ev.memo.setdefault("cone_mid_jac", {})
             if p not in memo:
                 sl = layout.interval_slices[p]
-                G = gradient(ev.lamC[p], ev.LC[p])  # w.r.t. [x_c, u_c]
+                G = gradient(ev.lamC[p], ev.LC[p], p)  # w.r.t. [x_c, u_c]
                 Gx, half_Gu = G[..., :nx], 0.5 * G[..., nx:]
                 d_l = Gx @ ev.dcl[sl]
                 d_l[..., nx:] += half_Gu
@@ -64,15 +74,31 @@ class FrictionCone(ConstraintSet):
             if not nst:
                 continue
             out.append(Group("friction_knot", [(Order.FRICTION_KNOT, k) for k in ks], nst, -np.inf, 0.0,
-                             lambda ev, p=p: rows(ev.lamK[p]),
-                             [(layout.w_cols[ks], lambda ev, p=p: gradient(ev.lamK[p], ev.LK[p]))]))  # fmt: skip
+                             lambda ev, p=p: rows(ev.lamK[p], p),
+                             [(layout.w_cols[ks], lambda ev, p=p: gradient(ev.lamK[p], ev.LK[p], p))]))  # fmt: skip
             iv = layout.phase_intervals[p]
             out.append(Group("friction_mid", [(Order.FRICTION_MIDPOINT, m) for m in iv], nst, -np.inf, 0.0,
-                             lambda ev, p=p: rows(ev.lamC[p]),
+                             lambda ev, p=p: rows(ev.lamC[p], p),
                              [(layout.w_cols[kl[iv]], lambda ev, p=p: midpoint_jacobian(ev, p)[0]),
                               (layout.w_cols[kl[iv] + 1], lambda ev, p=p: midpoint_jacobian(ev, p)[1]),
                               (layout.dt_cols[iv], lambda ev, p=p: midpoint_jacobian(ev, p)[2])]))  # fmt: skip
         return out
+
+
+def _surface_frames(layout, task) -> list:
+    """Per phase: the transposed frames ``(nst, 3, 3)`` of the surfaces its stance feet stand on, or None when they
+    are all level (world z: the flat-ground formulation exactly)."""
+    out = [None] * layout.n_phases
+    if task.footholds is None:
+        return out
+    for p, mask in enumerate(layout.contacts):
+        slopes = []
+        for j in np.flatnonzero(mask):
+            run = max((r for r in task.footholds if r[0] == j and r[1] <= p), key=lambda r: r[1])
+            slopes.append(task.footholds[run].slope)
+        if any(slopes):
+            out[p] = np.swapaxes(slope_frame(np.array(slopes)), 1, 2)
+    return out
 
 
 class Penetration(ConstraintSet):
@@ -89,16 +115,19 @@ class Penetration(ConstraintSet):
         if task.footholds is None:
             return [Group("penetration", [(Order.PENETRATION, k) for k in range(1, K)], layout.nfeet, -tol, np.inf,
                           lambda ev: ev.pK[1:, :, 2], [(layout.s_cols[1:], lambda ev: ev.JK[1:, :, 2, :])])]
-        h = knot_heights(layout, task.footholds)
+        offset, slope = knot_surfaces(layout, task.footholds)
         kk, jj = np.meshgrid(np.arange(1, K), np.arange(layout.nfeet), indexing="ij")
         kk, jj = kk.ravel(), jj.ravel()
-        on = np.isfinite(h[kk, jj])
+        on = np.isfinite(offset[kk, jj])
         sk, sj, ak, aj = kk[on], jj[on], kk[~on], jj[~on]
+        sl = slope[sk, sj]
         knots = _Clearance(task.terrain, "clearance", lambda ev: ev.pK[ak, aj], lambda ev: ev.JK[ak, aj])
         return [*self._midpoints(layout, task),
                 Group("penetration", [(Order.PENETRATION, int(k), int(j)) for k, j in zip(sk, sj, strict=True)], 1,
-                      (h[sk, sj] - tol)[:, None], np.inf, lambda ev: ev.pK[sk, sj, 2][:, None],
-                      [(layout.s_cols[sk], lambda ev: ev.JK[sk, sj, 2][:, None, :])]),
+                      (offset[sk, sj] - tol)[:, None], np.inf,
+                      lambda ev: (ev.pK[sk, sj, 2] - sl * ev.pK[sk, sj, 0])[:, None],
+                      [(layout.s_cols[sk],
+                        lambda ev: (ev.JK[sk, sj, 2] - sl[:, None] * ev.JK[sk, sj, 0])[:, None, :])]),
                 Group("clearance", [(Order.PENETRATION, int(k), int(j)) for k, j in zip(ak, aj, strict=True)], 1,
                       -tol, np.inf, lambda ev: knots.value(ev)[:, None],
                       [(layout.s_cols[ak], lambda ev: knots.row(ev)[:, None, :])])]  # fmt: skip
