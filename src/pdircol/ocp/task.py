@@ -13,7 +13,9 @@ from pathlib import Path
 from ..accuracy import Tolerance
 from ..errors import TaskError
 from ..model.friction import DEFAULT_FRICTION, min_normal_force
-from ..model.terrain import FLAT, Box, Gap, Terrain
+from ..model.terrain import FLAT, Terrain
+from .fields import check_keys, interval, num, table
+from .terrain_table import parse_terrain
 
 INF = math.inf
 LIFTOFF_MARGIN = 1.5  # a lift-off force bound this far above the cone's smallest normal force
@@ -71,45 +73,6 @@ class Task:
         return None if self.knots is None else sum(self.knots) - (self.n_phases - 1)
 
 
-def _num(value, fld: str, positive: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise TaskError(fld, f"expected a number, got {value!r}")
-    x = float(value)
-    if math.isnan(x) or (positive and not x > 0):
-        raise TaskError(fld, f"expected a positive number, got {value!r}")
-    return x
-
-
-def _interval(value, fld: str, allow_scalar: bool = True) -> tuple[float, float]:
-    """A number (equality) or ``[lo, hi]`` (``inf``/``-inf`` allowed, TOML spelling ``inf``)."""
-    if isinstance(value, list):
-        if len(value) != 2:
-            raise TaskError(fld, f"expected [lo, hi], got {len(value)} values")
-        lo, hi = _num(value[0], fld), _num(value[1], fld)
-        if lo > hi:
-            raise TaskError(fld, f"lower bound {lo} is above upper bound {hi}")
-        return lo, hi
-    if not allow_scalar:
-        raise TaskError(fld, f"expected [lo, hi], got {value!r}")
-    x = _num(value, fld)
-    if math.isinf(x):
-        raise TaskError(fld, "an equality must be finite; use [lo, hi] for a bound")
-    return x, x
-
-
-def _table(doc: dict, key: str) -> dict:
-    value = doc.get(key, {})
-    if not isinstance(value, dict):
-        raise TaskError(key, f"must be a table ([{key}]), got {type(value).__name__}")
-    return value
-
-
-def _check_keys(table: dict, allowed, prefix: str):
-    for k in table:
-        if k not in allowed:
-            raise TaskError(f"{prefix}.{k}", f"unknown key; allowed: {', '.join(allowed)}")
-
-
 def distribute_knots(n_nodes: int, n_phases: int) -> list[int]:
     """Split ``n_nodes`` distinct time instants into knots per phase (each phase >= 1 interval)."""
     intervals = n_nodes - 1
@@ -123,7 +86,7 @@ def distribute_knots(n_nodes: int, n_phases: int) -> list[int]:
 
 
 def _times(value, fld: str) -> tuple[float, float]:
-    lo, hi = _interval(value, fld, allow_scalar=False)
+    lo, hi = interval(value, fld, allow_scalar=False)
     if lo < 0:
         raise TaskError(fld, "times must be non-negative")
     return lo, hi
@@ -137,50 +100,50 @@ def _step(value, fld: str) -> tuple[float, float]:
 
 
 def _torque(value, fld: str) -> float | list[float]:
-    return [_num(x, fld, True) for x in value] if isinstance(value, list) else _num(value, fld, True)
+    return [num(x, fld, True) for x in value] if isinstance(value, list) else num(value, fld, True)
 
 
 # The [limits] table: key -> reader (value, field name) -> the Task field's value; defaults are the Task's.
 LIMITS = {
     "torque": _torque,  # Nm, one number or one per joint (model order); else the model's effort limits
-    "friction": lambda v, f: _num(v, f, True),
+    "friction": lambda v, f: num(v, f, True),
     "dt": _step,
     "swing_dt": _step,
     "switch_dt": _step,
     "total_time": _times,
     "phase_duration": _times,
     "flight_duration": _times,
-    "guard_tolerance": lambda v, f: _num(v, f, True),
-    "penetration_tolerance": lambda v, f: _num(v, f, True),
-    "stance_drift": lambda v, f: _num(v, f, True),
-    "stance_speed": lambda v, f: _num(v, f, True),
-    "liftoff_force": lambda v, f: _num(v, f, True),
-    "impulse_bound": lambda v, f: _num(v, f, True),
-    "touchdown_speed": lambda v, f: _num(v, f, True),
-    "swing_height": _num,
-    "base_velocity": lambda v, f: _num(v, f, True),
+    "guard_tolerance": lambda v, f: num(v, f, True),
+    "penetration_tolerance": lambda v, f: num(v, f, True),
+    "stance_drift": lambda v, f: num(v, f, True),
+    "stance_speed": lambda v, f: num(v, f, True),
+    "liftoff_force": lambda v, f: num(v, f, True),
+    "impulse_bound": lambda v, f: num(v, f, True),
+    "touchdown_speed": lambda v, f: num(v, f, True),
+    "swing_height": num,
+    "base_velocity": lambda v, f: num(v, f, True),
 }
 
 
 def parse_task(doc: dict, path: str | None = None) -> Task:
     """Validate a task dictionary (as read from TOML) and build a :class:`Task`."""
-    _check_keys(doc, ("name", "robot", "phases", "goal", "limits", "accuracy", "cost", "solver", "guess", "terrain"),
+    check_keys(doc, ("name", "robot", "phases", "goal", "limits", "accuracy", "cost", "solver", "guess", "terrain"),
                 "task")  # fmt: skip
     name = doc.get("name", Path(path).stem if path else "task")
     if not isinstance(name, str):
         raise TaskError("name", "must be a string")
-    model, feet, standing = _parse_robot(_table(doc, "robot"), path)
-    masks, knots, uniform = _parse_phases(_table(doc, "phases"), len(feet))
-    goal, equilibrium = _parse_goal(dict(_table(doc, "goal")))
-    limits = _table(doc, "limits")
-    _check_keys(limits, tuple(LIMITS), "limits")
+    model, feet, standing = _parse_robot(table(doc, "robot"), path)
+    masks, knots, uniform = _parse_phases(table(doc, "phases"), len(feet))
+    goal, equilibrium = _parse_goal(dict(table(doc, "goal")))
+    limits = table(doc, "limits")
+    check_keys(limits, tuple(LIMITS), "limits")
     kw = {k: LIMITS[k](v, f"limits.{k}") for k, v in limits.items()}
     task = Task(
         name=name, robot=model, feet=list(feet), contacts=masks, knots=knots, goal=goal, equilibrium=equilibrium,
-        standing=standing, cost=_parse_cost(_table(doc, "cost")), solver=_parse_solver(_table(doc, "solver")),
-        guess=_parse_guess(_table(doc, "guess")), path=path, uniform_dt=uniform,
-        terrain=parse_terrain(_table(doc, "terrain")),
-        accuracy=_accuracy(_table(doc, "accuracy")), **kw,
+        standing=standing, cost=_parse_cost(table(doc, "cost")), solver=_parse_solver(table(doc, "solver")),
+        guess=_parse_guess(table(doc, "guess")), path=path, uniform_dt=uniform,
+        terrain=parse_terrain(table(doc, "terrain")),
+        accuracy=_accuracy(table(doc, "accuracy")), **kw,
     )  # fmt: skip
     if all(getattr(task, k) is not None for k in ("knots", "phase_duration", "flight_duration", "liftoff_force")):
         check_feasibility(task)  # else once the defaults are known (pdircol.ocp.defaults.resolve)
@@ -189,7 +152,7 @@ def parse_task(doc: dict, path: str | None = None) -> Task:
 
 def _parse_robot(robot: dict, path: str | None):
     """``[robot]``: model (example-robot-data name or URDF path, relative to the task file), feet, standing."""
-    _check_keys(robot, ("model", "feet", "standing"), "robot")
+    check_keys(robot, ("model", "feet", "standing"), "robot")
     model = robot.get("model")
     if not isinstance(model, str) or not model:
         raise TaskError("robot.model", "give an example-robot-data name (e.g. 'hyq') or a path to a .urdf")
@@ -202,13 +165,13 @@ def _parse_robot(robot: dict, path: str | None):
     if standing is not None:
         if not isinstance(standing, list):
             raise TaskError("robot.standing", "give the joint angles of the standing configuration (rad)")
-        standing = [_num(x, "robot.standing") for x in standing]
+        standing = [num(x, "robot.standing") for x in standing]
     return model, feet, standing
 
 
 def _parse_phases(phases: dict, nfeet: int):
     """``[phases]``: contact masks, knots per phase of the first mesh (or None), uniform steps."""
-    _check_keys(phases, ("contacts", "nodes", "uniform_dt"), "phases")
+    check_keys(phases, ("contacts", "nodes", "uniform_dt"), "phases")
     contacts = phases.get("contacts")
     if not isinstance(contacts, list) or not contacts:
         raise TaskError("phases.contacts", 'give one contact string per phase, e.g. ["1111", "0000", "1111"]')
@@ -247,11 +210,11 @@ def _parse_phases(phases: dict, nfeet: int):
 
 def _parse_goal(goal_t: dict):
     """``[goal]``: base pose bounds (number = equality, ``[lo, hi]``) and ``equilibrium``."""
-    _check_keys(goal_t, (*GOAL_KEYS, "equilibrium"), "goal")
+    check_keys(goal_t, (*GOAL_KEYS, "equilibrium"), "goal")
     equilibrium = goal_t.pop("equilibrium", False)
     if not isinstance(equilibrium, bool):
         raise TaskError("goal.equilibrium", "must be true or false")
-    goal = {k: _interval(v, f"goal.{k}") for k, v in goal_t.items()}
+    goal = {k: interval(v, f"goal.{k}") for k, v in goal_t.items()}
     for k in ("roll_deg", "pitch_deg"):
         if k in goal and max(abs(goal[k][0]), abs(goal[k][1])) >= 80 and not math.isinf(goal[k][1]):
             raise TaskError(f"goal.{k}", "must stay within +-80 deg (Euler-angle singularity)")
@@ -260,72 +223,9 @@ def _parse_goal(goal_t: dict):
     return goal, equilibrium
 
 
-def _range(value, fld: str, finite: bool) -> tuple[float, float]:
-    if not isinstance(value, list) or len(value) != 2:
-        raise TaskError(fld, f"expected [lo, hi] in m, got {value!r}")
-    lo, hi = _num(value[0], fld), _num(value[1], fld)
-    if not lo < hi:
-        raise TaskError(fld, f"lower bound {lo} must be below the upper bound {hi}")
-    if finite and not (math.isfinite(lo) and math.isfinite(hi)):
-        raise TaskError(fld, "a box needs finite bounds")
-    return lo, hi
-
-
-def _entries(table: dict, key: str) -> list:
-    value = table.get(key, [])
-    if not isinstance(value, list) or not all(isinstance(e, dict) for e in value):
-        raise TaskError(f"terrain.{key}", "give a list of tables, e.g. [ { x = [0.3, 0.6], y = [-1, 1], ... } ]")
-    return value
-
-
-def parse_terrain(table: dict) -> Terrain:
-    """``[terrain]``: ``ground`` (bool), ``boxes`` (``x``, ``y``, ``height``), ``ramps`` (``x``, ``y``, ``z``: the
-    top's height at both ends of ``x``) and ``gaps`` (``x``, ``y``)."""
-    if not table:
-        return FLAT
-    _check_keys(table, ("ground", "boxes", "ramps", "gaps"), "terrain")
-    ground = table.get("ground", True)
-    if not isinstance(ground, bool):
-        raise TaskError("terrain.ground", "must be true or false")
-    boxes = []
-    for i, e in enumerate(_entries(table, "boxes")):
-        f = f"terrain.boxes[{i}]"
-        _check_keys(e, ("x", "y", "height"), f)
-        if "height" not in e:
-            raise TaskError(f"{f}.height", "give the height of the box's top (m)")
-        height = _num(e["height"], f"{f}.height", True)
-        if not math.isfinite(height):
-            raise TaskError(f"{f}.height", "must be finite")
-        boxes.append(Box(_range(e.get("x"), f"{f}.x", True), _range(e.get("y"), f"{f}.y", True), height))
-    names = [f"boxes[{i}]" for i in range(len(boxes))]
-    for i, e in enumerate(_entries(table, "ramps")):
-        f = f"terrain.ramps[{i}]"
-        _check_keys(e, ("x", "y", "z"), f)
-        z = e.get("z")
-        if not isinstance(z, list) or len(z) != 2:
-            raise TaskError(f"{f}.z", "give the heights of the top at both ends of x, e.g. z = [0.0, 0.18] (m)")
-        z0, z1 = _num(z[0], f"{f}.z"), _num(z[1], f"{f}.z")
-        if min(z0, z1) < 0 or max(z0, z1) <= 0 or not (math.isfinite(z0) and math.isfinite(z1)):
-            raise TaskError(f"{f}.z", "heights must be finite, >= 0 and not both 0")
-        boxes.append(Box(_range(e.get("x"), f"{f}.x", True), _range(e.get("y"), f"{f}.y", True), z0, z1 - z0))
-        names.append(f"ramps[{i}]")
-    for i, a in enumerate(boxes):
-        for j, b in enumerate(boxes[:i]):
-            overlap = a.x[0] < b.x[1] and b.x[0] < a.x[1] and a.y[0] < b.y[1] and b.y[0] < a.y[1]
-            if overlap and (a.height != b.height or a.rise or b.rise):
-                raise TaskError(f"terrain.{names[i]}", f"overlaps {names[j]} at another height; give boxes and "
-                                "ramps that do not overlap (a staircase: one box per step)")  # fmt: skip
-    gaps = []
-    for i, e in enumerate(_entries(table, "gaps")):
-        f = f"terrain.gaps[{i}]"
-        _check_keys(e, ("x", "y"), f)
-        gaps.append(Gap(_range(e.get("x"), f"{f}.x", False), _range(e.get("y", [-INF, INF]), f"{f}.y", False)))
-    return Terrain(ground, tuple(boxes), tuple(gaps))
-
-
 def _parse_cost(cost: dict) -> dict:
-    _check_keys(cost, COST_TERMS, "cost")
-    cost = {k: _num(v, f"cost.{k}") for k, v in cost.items()}
+    check_keys(cost, COST_TERMS, "cost")
+    cost = {k: num(v, f"cost.{k}") for k, v in cost.items()}
     for k, v in cost.items():
         if v < 0:
             raise TaskError(f"cost.{k}", "weights must be >= 0")
@@ -333,7 +233,7 @@ def _parse_cost(cost: dict) -> dict:
 
 
 def _parse_solver(solver: dict) -> dict:
-    _check_keys(solver, ("tol", "max_iter", "hessian_approximation", "ipopt"), "solver")
+    check_keys(solver, ("tol", "max_iter", "hessian_approximation", "ipopt"), "solver")
     if "hessian_approximation" in solver and solver["hessian_approximation"] not in ("limited-memory",):
         raise TaskError(
             "solver.hessian_approximation",
@@ -342,23 +242,23 @@ def _parse_solver(solver: dict) -> dict:
     if "max_iter" in solver and (not isinstance(solver["max_iter"], int) or solver["max_iter"] < 1):
         raise TaskError("solver.max_iter", "must be a positive integer")
     if "tol" in solver:
-        _num(solver["tol"], "solver.tol", True)
+        num(solver["tol"], "solver.tol", True)
     if "ipopt" in solver and not isinstance(solver["ipopt"], dict):
         raise TaskError("solver.ipopt", "must be a table of IPOPT options")
     return dict(solver)
 
 
 def _parse_guess(guess: dict) -> dict:
-    _check_keys(guess, ("dt", "trajectory"), "guess")
+    check_keys(guess, ("dt", "trajectory"), "guess")
     if "dt" in guess:
-        _num(guess["dt"], "guess.dt", True)
+        num(guess["dt"], "guess.dt", True)
     return dict(guess)
 
 
 def _accuracy(table: dict) -> Tolerance:
     """``[accuracy]``: tolerances of the per-interval rollout error and the number of refinement rounds."""
-    _check_keys(table, ("position", "velocity", "joint_velocity", "max_rounds"), "accuracy")
-    kw = {k: _num(table[k], f"accuracy.{k}", True) for k in ("position", "velocity", "joint_velocity") if k in table}
+    check_keys(table, ("position", "velocity", "joint_velocity", "max_rounds"), "accuracy")
+    kw = {k: num(table[k], f"accuracy.{k}", True) for k in ("position", "velocity", "joint_velocity") if k in table}
     if "max_rounds" in table:
         n = table["max_rounds"]
         if isinstance(n, bool) or not isinstance(n, int) or n < 0:

@@ -1,0 +1,63 @@
+"""The ``[terrain]`` table of a task file -> :class:`~pdircol.model.terrain.Terrain`."""
+
+from __future__ import annotations
+
+import math
+
+from ..errors import TaskError
+from ..model.terrain import FLAT, Box, Gap, Terrain
+from .fields import bounds, check_keys, num
+
+INF = math.inf
+
+
+def _entries(table: dict, key: str) -> list:
+    value = table.get(key, [])
+    if not isinstance(value, list) or not all(isinstance(e, dict) for e in value):
+        raise TaskError(f"terrain.{key}", "give a list of tables, e.g. [ { x = [0.3, 0.6], y = [-1, 1], ... } ]")
+    return value
+
+
+def parse_terrain(table: dict) -> Terrain:
+    """``[terrain]``: ``ground`` (bool), ``boxes`` (``x``, ``y``, ``height``), ``ramps`` (``x``, ``y``, ``z``: the
+    top's height at both ends of ``x``) and ``gaps`` (``x``, ``y``)."""
+    if not table:
+        return FLAT
+    check_keys(table, ("ground", "boxes", "ramps", "gaps"), "terrain")
+    ground = table.get("ground", True)
+    if not isinstance(ground, bool):
+        raise TaskError("terrain.ground", "must be true or false")
+    boxes = []
+    for i, e in enumerate(_entries(table, "boxes")):
+        f = f"terrain.boxes[{i}]"
+        check_keys(e, ("x", "y", "height"), f)
+        if "height" not in e:
+            raise TaskError(f"{f}.height", "give the height of the box's top (m)")
+        height = num(e["height"], f"{f}.height", True)
+        if not math.isfinite(height):
+            raise TaskError(f"{f}.height", "must be finite")
+        boxes.append(Box(bounds(e.get("x"), f"{f}.x", True), bounds(e.get("y"), f"{f}.y", True), height))
+    names = [f"boxes[{i}]" for i in range(len(boxes))]
+    for i, e in enumerate(_entries(table, "ramps")):
+        f = f"terrain.ramps[{i}]"
+        check_keys(e, ("x", "y", "z"), f)
+        z = e.get("z")
+        if not isinstance(z, list) or len(z) != 2:
+            raise TaskError(f"{f}.z", "give the heights of the top at both ends of x, e.g. z = [0.0, 0.18] (m)")
+        z0, z1 = num(z[0], f"{f}.z"), num(z[1], f"{f}.z")
+        if min(z0, z1) < 0 or max(z0, z1) <= 0 or not (math.isfinite(z0) and math.isfinite(z1)):
+            raise TaskError(f"{f}.z", "heights must be finite, >= 0 and not both 0")
+        boxes.append(Box(bounds(e.get("x"), f"{f}.x", True), bounds(e.get("y"), f"{f}.y", True), z0, z1 - z0))
+        names.append(f"ramps[{i}]")
+    for i, a in enumerate(boxes):
+        for j, b in enumerate(boxes[:i]):
+            overlap = a.x[0] < b.x[1] and b.x[0] < a.x[1] and a.y[0] < b.y[1] and b.y[0] < a.y[1]
+            if overlap and (a.height != b.height or a.rise or b.rise):
+                raise TaskError(f"terrain.{names[i]}", f"overlaps {names[j]} at another height; give boxes and "
+                                "ramps that do not overlap (a staircase: one box per step)")  # fmt: skip
+    gaps = []
+    for i, e in enumerate(_entries(table, "gaps")):
+        f = f"terrain.gaps[{i}]"
+        check_keys(e, ("x", "y"), f)
+        gaps.append(Gap(bounds(e.get("x"), f"{f}.x", False), bounds(e.get("y", [-INF, INF]), f"{f}.y", False)))
+    return Terrain(ground, tuple(boxes), tuple(gaps))
