@@ -1,6 +1,7 @@
 """Terrain: the model (heights, footholds, clearance field), the NLP's terrain constraints against finite
 differences, bad terrain input, flat ground unchanged, and a plan over a gap checked against the true terrain."""
 
+import dataclasses
 import hashlib
 import re
 from pathlib import Path
@@ -9,6 +10,7 @@ import numpy as np
 import pytest
 from test_transcription import _fd_check
 
+from pdircol.accuracy import terrain_penetration
 from pdircol.errors import TaskError
 from pdircol.model.terrain import EDGE_MARGIN, SMOOTH_SHIFT, Box, Gap, Terrain
 from pdircol.ocp.task import load_task, parse_task
@@ -147,6 +149,10 @@ def test_jump_over_the_gap_lands_beyond_it_and_stays_on_the_terrain(tmp_path):
     assert np.all(feet[:, 0] >= gap.x[1] + EDGE_MARGIN - 1e-3)  # all four feet beyond the gap and its margin
     assert rundir.read_plan(tmp_path).terrain == p.task.terrain  # kept in trajectory.npz
     assert [f["surface"] for f in p.report["footholds"]] == [-1] * 8 and p.report["terrain"]["gaps"]
+    # between the collocation points too; a negative control: a box put where the feet flew afterwards
+    assert terrain_penetration(p.trajectory).max() <= 2e-4
+    in_the_way = dataclasses.replace(p.trajectory, terrain=Terrain(boxes=(Box((-0.3, 0.3), (-1.0, 1.0), 0.3),)))
+    assert terrain_penetration(in_the_way).max() > 0.05
     from pdircol.tracking import track
     from pdircol.viz.viewer import write_viewer
 

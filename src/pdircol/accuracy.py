@@ -20,13 +20,14 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from .model.coordinates import base_rotation
+from .model.coordinates import base_rotation, to_pinocchio
 
 DEFAULT_POSITION = 2e-3  # m, base and feet
 DEFAULT_VELOCITY = 0.03  # m/s, base and feet, linear
 DEFAULT_JOINT_VELOCITY = 0.3  # rad/s
 DEFAULT_MAX_ROUNDS = 4  # refinement rounds after the first solve
 ROLLOUT_SUBSTEPS = 20
+TERRAIN_SAMPLES = 8  # points per interval at which terrain_penetration looks for feet cutting into the terrain
 
 
 @dataclass(frozen=True)
@@ -123,6 +124,28 @@ def rollout_errors(traj, substeps: int = ROLLOUT_SUBSTEPS) -> IntervalErrors:
             v = v + h / 6 * (k1a + 2 * k2a + 2 * k3a + k4a)
         out[row] = _miss(r, q, v, traj.q[k + 1], traj.v[k + 1])
     return IntervalErrors(left, traj.phase[left], traj.t[left + 1] - traj.t[left], *out.T)
+
+
+def terrain_penetration(traj, samples: int = TERRAIN_SAMPLES) -> np.ndarray:
+    """``(M,)``: how deep any foot goes into the true (sharp-edged) terrain along each interval's collocation spline,
+    at ``samples - 1`` points inside it (m, >= 0; 0 on flat ground). The constraints hold only at the knots and
+    midpoints: a fast swing foot can cut a step's corner in between, and this finds where to refine."""
+    from .ocp.spline import hermite
+
+    left = _intervals(traj)
+    out = np.zeros(len(left))
+    if traj.terrain.flat or not len(left):
+        return out
+    r, nv = traj.robot, traj.robot.nv
+    S, F, _ = traj.knot_rates()
+    X = np.concatenate([S, traj.v], axis=1)
+    h = traj.t[left + 1] - traj.t[left]
+    for i in range(1, samples):
+        xs = hermite(X[left], F[left], X[left + 1], F[left + 1], h[:, None], i / samples)
+        P = np.array([r.foot_positions(to_pinocchio(x[:nv])) for x in xs])  # (M, nfeet, 3)
+        depth = traj.terrain.height(P[..., 0], P[..., 1]) - P[..., 2]
+        out = np.maximum(out, np.where(np.isfinite(depth), depth, 0.0).max(axis=1))
+    return np.maximum(out, 0.0)
 
 
 def quadrature_errors(traj) -> IntervalErrors:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .accuracy import IntervalErrors, rollout_errors
+from .accuracy import IntervalErrors, rollout_errors, terrain_penetration
 from .model.coordinates import base_rpy, from_pinocchio
 from .model.robot import Robot, load_robot
 from .ocp.defaults import limits_used, resolve
@@ -171,6 +171,15 @@ def start_from(task: Task, robot: Robot, start) -> tuple[Mesh | None, np.ndarray
     return None, np.clip(y, tr.lb, tr.ub)
 
 
+def interval_ratios(task: Task, traj: Trajectory, errors: IntervalErrors) -> np.ndarray:
+    """Per interval, the error over its tolerance (<= 1: accurate): the rollout errors and, on terrain, how deep a
+    foot cuts into it between the collocation points (tolerance ``2 limits.penetration_tolerance``, 0.2 mm)."""
+    ratio = errors.ratio(task.accuracy)
+    if not task.terrain.flat:
+        ratio = np.maximum(ratio, terrain_penetration(traj) / (2 * task.penetration_tolerance))
+    return ratio
+
+
 def _round_record(i, tr, res, errors, ratio, split) -> dict:
     worst = errors.worst()
     return {
@@ -204,8 +213,9 @@ def solve_accurately(task: Task, robot: Robot, tr: Transcription, y0, options: d
     split = 0
     while True:
         spent.append(res)
-        errors = rollout_errors(Trajectory.from_solution(tr, res.y))
-        ratio = errors.ratio(tol)
+        traj = Trajectory.from_solution(tr, res.y)
+        errors = rollout_errors(traj)
+        ratio = interval_ratios(task, traj, errors)
         rounds.append(_round_record(len(rounds), tr, res, errors, ratio, split))
         if progress:
             print(_round_line(rounds[-1]), file=sys.stderr, flush=True)
@@ -295,7 +305,7 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
     traj = Trajectory.from_solution(tr, res.y)
     dense = traj.sample()
     checks = verify_trajectory(traj, task.friction, dense, errors)
-    accurate = bool(errors.ratio(task.accuracy).max(initial=0.0) <= 1.0)
+    accurate = bool(interval_ratios(task, traj, errors).max(initial=0.0) <= 1.0)
     extra = {"robot": task.robot, "warm_start": None if isinstance(start, Plan) or start is None else str(start),
              "friction": task.friction, "refinement": rounds, "accuracy": task.accuracy.as_dict(),
              "limits_used": limits_used(task, robot), "assumptions": list(robot.assumptions)}  # fmt: skip
