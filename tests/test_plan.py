@@ -123,3 +123,27 @@ def test_checks_report_plans_that_break_them(jump):
     plan = dataclasses.replace(res, trajectory=dataclasses.replace(traj, tau=1.05 * traj.tau))
     v = verify(plan)  # 5 % more torque than planned: the robot no longer reaches the next knots
     assert not v["accurate"] and v["rollout_position_error_max_m"] > res.task.accuracy.position
+
+
+@pytest.mark.slow
+def test_sigint_stops_a_solve_cleanly_and_keeps_the_older_plan(tmp_path):
+    """Ctrl-C in the middle of IPOPT: exit 130 within a second, the earlier plan in --out untouched, the best
+    iterate beside it."""
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "report.json").write_text('{"status": "an older, good plan"}')
+    for delay in (1.5, 2.5):
+        p = subprocess.Popen([sys.executable, "-m", "pdircol.cli", "plan", str(ROOT / "tasks" / "jump_forward_05.toml"),
+                              "--out", str(out), "-q"], stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        time.sleep(delay)
+        t0 = time.perf_counter()
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=30)
+        assert time.perf_counter() - t0 < 1.0 and p.returncode == 130, err
+        assert "interrupted" in err and "Traceback" not in err
+    assert (out / "report.json").read_text() == '{"status": "an older, good plan"}'
+    stopped = json.loads((tmp_path / "run.interrupted" / "report.json").read_text())
+    assert stopped["interrupted"] == "SIGINT" and not stopped["converged"]

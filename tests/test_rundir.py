@@ -63,3 +63,25 @@ def test_cli_exits_2_on_a_corrupt_plan(tmp_path):
     assert proc.returncode == 2, proc.stderr
     assert "not a readable npz file" in proc.stderr and "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_a_new_plan_clears_what_an_older_one_left(jump_plan, tmp_path):
+    plan, out = jump_plan
+    d = tmp_path / "run"
+    d.mkdir()
+    (d / "track.json").write_text("{}")
+    (d / "plots").mkdir()
+    (d / "plots" / "forces.png").write_bytes(b"old")
+    plan.save(d)
+    assert not (d / "track.json").exists() and not (d / "plots").exists()
+    assert (d / "trajectory.npz").is_file() and (d / "report.json").is_file()
+
+
+def test_commands_say_when_the_plan_is_unfinished(jump_plan, tmp_path):
+    _, out = jump_plan
+    d = tmp_path / "run"
+    shutil.copytree(out, d)
+    report = rundir.read_report(d) | {"status": "Maximum_Iterations_Exceeded", "converged": False}
+    rundir.write_json(d / rundir.REPORT, report)
+    proc = subprocess.run([sys.executable, "-m", "pdircol.cli", "plot", str(d)], capture_output=True, text=True)
+    assert proc.returncode == 0 and "this plan is 'Maximum_Iterations_Exceeded'" in proc.stderr

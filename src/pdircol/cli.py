@@ -144,6 +144,12 @@ def _cmd_plan(args) -> int:
         print(f"pdircol: planning '{task.name}' ({task.n_phases} phases, {nodes}) -> {out}", file=sys.stderr)
     result = plan(task, out=out, warm_start=args.warm_start, options=opts, progress=not args.quiet)
     rep = result.report
+    if result.interrupted is not None:
+        from .planner import interrupted_dir
+
+        print(f"pdircol: interrupted ({rep['interrupted']}) after {rep['iterations']} iterations; {out} is "
+              f"untouched, the best iterate is in {interrupted_dir(out)}", file=sys.stderr)  # fmt: skip
+        return 128 + int(result.interrupted)
     if args.plots:
         _write_plots(out)
     if args.quiet:  # the notes are worth a line even without progress output
@@ -169,6 +175,16 @@ def summary_line(rep: dict, out) -> str:
         f"rollout {c['rollout_position_error_max_m'] * 1e3:.2f} mm / {c['rollout_velocity_error_max_m_s']:.3f} m/s / "
         f"{c['rollout_joint_velocity_error_max_rad_s']:.2f} rad/s{over}; eta {c['eta_max_dense']:.1e} -> {out}"
     )
+
+
+def _note_unfinished(run_dir) -> None:
+    """One line when the plan a command works on did not converge or is not accurate (it still runs)."""
+    from .rundir import plan_file, read_report
+
+    rep = read_report(plan_file(run_dir).parent) or {}
+    if rep and not (rep.get("converged") and rep.get("accurate", True)):
+        print(f"pdircol: note: this plan is '{rep.get('status')}' (not a converged, accurate plan); using it anyway",
+              file=sys.stderr)  # fmt: skip
 
 
 def _write_plots(run_dir) -> list:
@@ -233,6 +249,7 @@ def main(argv=None) -> int:
     try:
         if args.command == "plan":
             return _cmd_plan(args)
+        _note_unfinished(args.dir)
         if args.command == "track":
             return _cmd_track(args)
         if args.command == "render":

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import signal
 import sys
 import time
 from dataclasses import dataclass, field
@@ -26,7 +27,7 @@ from .ocp.defaults import limits_used, resolve
 from .ocp.mesh import Mesh, refine
 from .ocp.task import Task
 from .ocp.transcription import Transcription
-from .rundir import REPORT, read_plan, write_json
+from .rundir import REPORT, clear_derived, read_plan, write_json
 from .solvers.ipopt import SolveResult, solve
 from .trajectory import Trajectory
 
@@ -77,6 +78,11 @@ class Plan:
         return self.converged and self.accurate
 
     @property
+    def interrupted(self) -> int | None:
+        """The signal (SIGINT, SIGTERM) that stopped the solve, or None."""
+        return self.solve.interrupted
+
+    @property
     def mesh(self) -> Mesh:
         return self.transcription.mesh
 
@@ -84,6 +90,7 @@ class Plan:
         """Write ``report.json``, ``trajectory.npz`` and ``trajectory.csv`` into the directory ``out``."""
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
+        clear_derived(out)  # an older plan's track, plots and video no longer match
         self.trajectory.save(out, self.dense, robot_spec=self.task.robot, mesh=self.mesh)
         write_json(out / REPORT, self.report)
         return out
@@ -221,12 +228,18 @@ def solve_accurately(task: Task, robot: Robot, tr: Transcription, y0, options: d
             print(_round_line(rounds[-1]), file=sys.stderr, flush=True)
         if not res.converged or ratio.max(initial=0.0) <= 1.0 or len(rounds) > tol.max_rounds:
             break
+        if res.interrupted is not None:
+            break
         t_build = time.perf_counter()
         mesh, y_next = refine(tr.mesh, tr.layout, res.y, tr.state_rates(res.y), ratio, task.uniform_dt)
         split = int(np.sum(ratio > 1.0))
         tr_next = tr.with_mesh(mesh)
         res_next = solve(tr_next, y0=y_next, options=REFINE_START_OPTIONS | options, progress=progress,
                          build_start=t_build)  # fmt: skip
+        if res_next.interrupted is not None:
+            spent.append(res_next)
+            res = dataclasses.replace(res, interrupted=res_next.interrupted)
+            break
         if not res_next.converged:  # keep the converged (if inaccurate) plan of the round before
             spent.append(res_next)
             rec = _round_record(len(rounds), tr_next, res_next, errors, ratio, split)
@@ -319,9 +332,17 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
     if res.converged and not accurate:
         report["status"] = INACCURATE
     result = Plan(task, robot, tr, res, traj, report, errors, rounds, dense)
-    if out is not None:
-        result.save(out)
+    if res.interrupted is not None:
+        report["interrupted"] = signal.Signals(res.interrupted).name
+    if out is not None:  # an interrupted solve never replaces what is in out: its best iterate goes beside it
+        result.save(interrupted_dir(out) if res.interrupted is not None else out)
     return result
+
+
+def interrupted_dir(out) -> Path:
+    """Where the best iterate of an interrupted solve is written: ``<out>.interrupted`` beside ``out``."""
+    out = Path(out)
+    return out.with_name(out.name + ".interrupted")
 
 
 def verify_trajectory(traj: Trajectory, mu: float, dense: dict | None = None,

@@ -25,6 +25,8 @@ REPORT = "report.json"
 TRACK_LOG = "track.npz"
 TRACK_REPORT = "track.json"
 
+# Derived from a plan by track, plot, render and view: removed when a new plan is written into the directory
+DERIVED = (TRACK_REPORT, TRACK_LOG, "track.png", "motion.mp4", "motion.gif", "motion.html", "motion_frame.png", "plots")
 KNOTS = ("t", "q", "v", "tau", "contact", "phase")
 DENSE = ("t", "q", "v", "a", "tau", "contact", "forces")  # stored as <key>_dense, as Trajectory.sample() names them
 
@@ -139,6 +141,24 @@ def _atomic(path: Path, write) -> None:
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+def clear_derived(directory) -> list[str]:
+    """Remove what an older plan's track, plots, video and viewer left in ``directory`` (it no longer matches);
+    returns the names removed."""
+    import shutil
+
+    d, gone = Path(directory), []
+    for name in DERIVED:
+        p = d / name
+        if p.is_dir():
+            shutil.rmtree(p)
+        elif p.exists():
+            p.unlink()
+        else:
+            continue
+        gone.append(name)
+    return gone
 
 
 def write_text(path, text: str) -> None:

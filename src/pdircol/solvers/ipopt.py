@@ -6,7 +6,9 @@ second derivatives of the constrained dynamics). Variables are scaled so that al
 
 from __future__ import annotations
 
+import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -70,13 +72,40 @@ class SolveResult:
     n_constraints: int
     constraint_violation: float
     timing: dict = field(default_factory=dict)
+    interrupted: int | None = None  # the signal (SIGINT, SIGTERM) that stopped the solve, if one did
+
+
+class Interrupts:
+    """While active, SIGINT and SIGTERM only set :attr:`signal`; the solve's intermediate callback turns that into
+    IPOPT's user stop at the next iteration. (A ``KeyboardInterrupt`` raised inside IPOPT's ctypes callback is
+    printed and dropped by ctypes: IPOPT would go on and the run would end as if nothing had happened.)"""
+
+    def __init__(self):
+        self.signal = None
+        self._old = {}
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for s in (signal.SIGINT, signal.SIGTERM):
+                self._old[s] = signal.signal(s, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        self.signal = signum
+
+    def __exit__(self, *exc):
+        for s, h in self._old.items():
+            signal.signal(s, h)
+        self._old = {}
+        return False
 
 
 class _Problem:
     """cyipopt callbacks in scaled variables ``z = y / scale``."""
 
-    def __init__(self, tr: Transcription, y0: np.ndarray, progress):
+    def __init__(self, tr: Transcription, y0: np.ndarray, progress, interrupts: Interrupts | None = None):
         self.tr = tr
+        self.interrupts = interrupts
         self.progress = progress
         n = tr.n
         scale = np.ones(n)
@@ -133,6 +162,8 @@ class _Problem:
     def intermediate(self, alg_mod, iter_count, obj_value, inf_pr, inf_du, barrier, d_norm, regularization_size,
                      alpha_du, alpha_pr, ls_trials):  # fmt: skip
         self.iterations = iter_count
+        if self.interrupts is not None and self.interrupts.signal is not None:
+            return False  # IPOPT stops with User_Requested_Stop; the best iterate is kept
         try:
             it = self.problem.get_current_iterate(scaled=False)
             if it is not None and alg_mod == 0:
@@ -158,7 +189,8 @@ def solve(tr: Transcription, y0: np.ndarray | None = None, options: dict | None 
     """Solve the NLP from ``y0`` (default: the transcription's initial guess)."""
     t_build = time.perf_counter() if build_start is None else build_start
     y0 = tr.initial_guess() if y0 is None else np.clip(y0, tr.lb, tr.ub)
-    cb = _Problem(tr, y0, progress)
+    interrupts = Interrupts()
+    cb = _Problem(tr, y0, progress, interrupts)
     opts = dict(DEFAULT_OPTIONS)
     opts.update(options or {})
     # ipopt_c.Problem (memcpy copies of the callback results) unless PDIRCOL_IPOPT=cyipopt or no libipopt
@@ -169,7 +201,8 @@ def solve(tr: Transcription, y0: np.ndarray | None = None, options: dict | None 
         nlp.add_option(k, v)
     build_time = time.perf_counter() - t_build
     t0 = time.perf_counter()
-    z, info = nlp.solve(y0 / cb.scale)
+    with interrupts:
+        z, info = nlp.solve(y0 / cb.scale)
     solve_time = time.perf_counter() - t0
     y = np.asarray(z) * cb.scale
     code = int(info["status"])
@@ -183,5 +216,5 @@ def solve(tr: Transcription, y0: np.ndarray | None = None, options: dict | None 
         y=y, status=status, status_code=code, converged=converged, iterations=cb.iterations,
         objective=float(info["obj_val"]), solve_time_s=solve_time, build_time_s=build_time,
         n_variables=tr.n, n_constraints=cb.m, constraint_violation=viol,
-        timing={"evaluation_s": cb.eval_time, "evaluations": dict(cb.n_evals)},
+        timing={"evaluation_s": cb.eval_time, "evaluations": dict(cb.n_evals)}, interrupted=interrupts.signal,
     )  # fmt: skip
