@@ -85,3 +85,16 @@ def test_commands_say_when_the_plan_is_unfinished(jump_plan, tmp_path):
     rundir.write_json(d / rundir.REPORT, report)
     proc = subprocess.run([sys.executable, "-m", "pdircol.cli", "plot", str(d)], capture_output=True, text=True)
     assert proc.returncode == 0 and "this plan is 'Maximum_Iterations_Exceeded'" in proc.stderr
+
+
+@pytest.mark.parametrize("cmd, message", [
+    (["track", "--hold", "1e9"], "--hold: at most 60 s"),
+    (["track", "--mass-scale", "nan"], "--mass-scale: must be a positive number"),
+    (["render", "--speed", "1e-6"], "--speed: must be in [0.05, 20]"),
+    (["view", "--fps", "1e5"], "--fps: must be in (0, 120]"),
+])  # fmt: skip
+def test_unbounded_command_options_exit_2(jump_plan, cmd, message):
+    _, out = jump_plan
+    proc = subprocess.run([sys.executable, "-m", "pdircol.cli", cmd[0], str(out), *cmd[1:]], capture_output=True,
+                          text=True, timeout=120)  # fmt: skip
+    assert proc.returncode == 2 and message in proc.stderr, proc.stderr

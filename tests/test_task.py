@@ -1,12 +1,16 @@
 """Task validation and the CLI's handling of bad input: one line naming the field, exit code 2."""
 
+import re
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 from pdircol.errors import TaskError
 from pdircol.ocp.task import distribute_knots, parse_task
+
+ROOT = Path(__file__).resolve().parents[1]
 
 BASE = """
 name = "t"
@@ -88,3 +92,30 @@ def test_solver_failure_exit_1_and_files_written(tmp_path):
 def test_help_lists_commands():
     proc = subprocess.run([sys.executable, "-m", "pdircol.cli", "--help"], capture_output=True, text=True)
     assert proc.returncode == 0 and "plan" in proc.stdout
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--ipopt", "no_such_option=1"], "IPOPT option no_such_option=1: rejected"),
+    (["--ipopt", "tol=abc"], "IPOPT option tol='abc': rejected"),
+    (["--max-iter", "-1"], "--max-iter: must be >= 0"),
+    (["--tol", "nan"], "--tol: must be a positive number"),
+    (["--out", "/dev/null"], "--out: '/dev/null' exists and is not a directory"),
+])  # fmt: skip
+def test_bad_solver_options_and_outputs_exit_2_before_the_solve(tmp_path, extra, message):
+    args = [sys.executable, "-m", "pdircol.cli", "plan", str(ROOT / "tasks" / "jump_forward.toml"), "-q"]
+    if "--out" not in extra:
+        args += ["--out", str(tmp_path / "out")]
+    proc = subprocess.run(args + extra, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("name, nodes, message", [
+    ("../../etc", None, "use 1-100 letters"),
+    ("big", 1_000_000_000, "at most 2000"),
+])  # fmt: skip
+def test_task_names_and_node_counts_are_bounded(name, nodes, message):
+    doc = {"name": name, "robot": {"model": "hyq", "feet": ["lf_foot", "rf_foot", "lh_foot", "rh_foot"]},
+           "phases": {"contacts": ["1111", "0000", "1111"], **({"nodes": nodes} if nodes else {})}}  # fmt: skip
+    with pytest.raises(TaskError, match=re.escape(message)):
+        parse_task(doc)

@@ -7,6 +7,8 @@ Exit codes: 0 success, 1 the solver did not converge (report and best iterate st
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import sys
 from pathlib import Path
 
@@ -112,6 +114,12 @@ TRACK_EPILOG = """exit codes: 0 tracked without falling, 1 the robot fell (track
 """
 
 
+MAX_HOLD_S = 60.0  # track --hold
+MAX_FPS = 120  # render / view --fps
+MIN_SPEED = 0.05  # render --speed in [0.05, 20]
+MAX_SIZE = 4096  # render --size, pixels per side
+
+
 def _ipopt_value(text: str):
     for cast in (int, float):
         try:
@@ -131,9 +139,14 @@ def _cmd_plan(args) -> int:
         raise _input_error("--warm-start", f"no file at '{args.warm_start}'")
     opts = {}
     if args.tol is not None:
+        if not (math.isfinite(args.tol) and args.tol > 0):
+            raise _input_error("--tol", f"must be a positive number, got {args.tol}")
         opts["tol"] = args.tol
     if args.max_iter is not None:
+        if args.max_iter < 0:
+            raise _input_error("--max-iter", f"must be >= 0, got {args.max_iter}")
         opts["max_iter"] = args.max_iter
+    _check_writable(out)
     for kv in args.ipopt:
         if "=" not in kv:
             raise _input_error("--ipopt", f"'{kv}' must be KEY=VALUE, e.g. --ipopt mu_strategy=monotone")
@@ -157,6 +170,19 @@ def _cmd_plan(args) -> int:
             print(f"pdircol: note: {line}", file=sys.stderr)
     print(summary_line(rep, out))
     return 0 if rep["converged"] and rep["accurate"] else 1
+
+
+def _check_writable(out: Path) -> None:
+    """Fail before the solve, not after it, when the plan cannot be written to ``out``."""
+    if out.exists() and not out.is_dir():
+        raise _input_error("--out", f"'{out}' exists and is not a directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / f".pdircol-write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise _input_error("--out", f"cannot write to '{out}': {exc.strerror or exc}") from None
 
 
 def summary_line(rep: dict, out) -> str:
@@ -202,6 +228,12 @@ def _cmd_render(args) -> int:
         w, h = (int(x) for x in args.size.lower().split("x"))
     except ValueError:
         raise PdircolError(f"--size: expected WIDTHxHEIGHT, e.g. 640x480, got '{args.size}'") from None
+    if not (math.isfinite(args.fps) and 0 < args.fps <= MAX_FPS):
+        raise PdircolError(f"--fps: must be in (0, {MAX_FPS}], got {args.fps:g}")
+    if not (math.isfinite(args.speed) and MIN_SPEED <= args.speed <= 1 / MIN_SPEED):
+        raise PdircolError(f"--speed: must be in [{MIN_SPEED:g}, {1 / MIN_SPEED:g}], got {args.speed:g}")
+    if not (16 <= w <= MAX_SIZE and 16 <= h <= MAX_SIZE):
+        raise PdircolError(f"--size: each side in [16, {MAX_SIZE}], got {args.size}")
     paths = render_motion(args.dir, fps=args.fps, size=(w, h), speed=args.speed, gif=not args.no_gif,
                           progress=not args.quiet)  # fmt: skip
     print("wrote " + ", ".join(f"{p} ({p.stat().st_size / 1e6:.1f} MB)" for p in paths))
@@ -216,10 +248,12 @@ def _cmd_track(args) -> int:
     if args.friction is None:
         args.friction = SIM_FRICTION
     for name in ("mass_scale", "friction"):
-        if getattr(args, name) <= 0:
-            raise PdircolError(f"--{name.replace('_', '-')}: must be > 0")
-    if args.noise < 0 or args.hold < 0:
-        raise PdircolError("--noise and --hold must be >= 0")
+        if not (math.isfinite(getattr(args, name)) and getattr(args, name) > 0):
+            raise PdircolError(f"--{name.replace('_', '-')}: must be a positive number")
+    if not (math.isfinite(args.noise) and math.isfinite(args.hold)) or args.noise < 0 or args.hold < 0:
+        raise PdircolError("--noise and --hold must be numbers >= 0")
+    if args.hold > MAX_HOLD_S:
+        raise PdircolError(f"--hold: at most {MAX_HOLD_S:g} s of standing after the plan, got {args.hold:g}")
     opts = TrackOptions(
         mass_scale=args.mass_scale, friction=args.friction, push=Push.parse(args.push) if args.push else None,
         noise=args.noise, feedback=not args.no_feedback, seed=args.seed, hold=args.hold,
@@ -260,6 +294,8 @@ def main(argv=None) -> int:
         if args.command == "view":
             from .viz.viewer import write_viewer
 
+            if not (math.isfinite(args.fps) and 0 < args.fps <= MAX_FPS):
+                raise PdircolError(f"--fps: must be in (0, {MAX_FPS}], got {args.fps:g}")
             path = write_viewer(args.dir, fps=args.fps)
             print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
             return 0

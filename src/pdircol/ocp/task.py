@@ -6,6 +6,7 @@ Every problem with the file raises :class:`~pdircol.errors.TaskError` naming the
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,6 +21,7 @@ from .terrain_table import parse_terrain
 INF = math.inf
 LIFTOFF_MARGIN = 1.5  # a lift-off force bound this far above the cone's smallest normal force
 GOAL_KEYS = ("x", "y", "z", "roll_deg", "pitch_deg", "yaw_deg")
+MAX_NODES = 2000  # phases.nodes: beyond this a solve takes hours and gigabytes
 COST_TERMS = ("joint_velocity", "torque", "base_acceleration", "torque_rate")  # [cost] weights (pdircol.ocp.costs)
 
 
@@ -130,8 +132,8 @@ def parse_task(doc: dict, path: str | None = None) -> Task:
     check_keys(doc, ("name", "robot", "phases", "goal", "limits", "accuracy", "cost", "solver", "guess", "terrain"),
                 "task")  # fmt: skip
     name = doc.get("name", Path(path).stem if path else "task")
-    if not isinstance(name, str):
-        raise TaskError("name", "must be a string")
+    if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_.-]{1,100}", name) or name in (".", ".."):
+        raise TaskError("name", f"{name!r}: use 1-100 letters, digits, '_', '-' or '.' (it names runs/<name>)")
     model, feet, standing = _parse_robot(table(doc, "robot"), path)
     masks, knots, uniform = _parse_phases(table(doc, "phases"), len(feet))
     goal, equilibrium = _parse_goal(dict(table(doc, "goal")))
@@ -188,6 +190,10 @@ def _parse_phases(phases: dict, nfeet: int):
             raise TaskError(f"phases.contacts[{i}]", "is the same as the phase before; merge the two phases")
     nodes = phases.get("nodes")
     s = len(masks)
+    total = sum(nodes) if isinstance(nodes, list) and all(isinstance(n, int) for n in nodes) else nodes
+    if isinstance(total, int) and not isinstance(total, bool) and total > MAX_NODES:
+        raise TaskError("phases.nodes", f"{total} nodes: at most {MAX_NODES} (the first mesh; refinement adds knots "
+                        "where accuracy needs them)")  # fmt: skip
     if isinstance(nodes, int) and not isinstance(nodes, bool):
         if nodes < s + 1:
             raise TaskError("phases.nodes", f"{nodes} nodes cannot hold {s} phases; use at least {s + 1}")

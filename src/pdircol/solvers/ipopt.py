@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import PdircolError
 from ..ocp.transcription import Transcription
 from . import ipopt_c
 
@@ -198,7 +199,11 @@ def solve(tr: Transcription, y0: np.ndarray | None = None, options: dict | None 
                           cl=cb.cl, cu=cb.cu)  # fmt: skip
     cb.problem = nlp
     for k, v in opts.items():
-        nlp.add_option(k, v)
+        try:
+            nlp.add_option(k, v)
+        except (TypeError, ValueError) as exc:
+            raise PdircolError(f"IPOPT option {k}={v!r}: rejected ({str(exc).splitlines()[0]}); give a known IPOPT "
+                               "option with a value of its type and range (--ipopt, [solver] ipopt)") from None
     build_time = time.perf_counter() - t_build
     t0 = time.perf_counter()
     with interrupts:
