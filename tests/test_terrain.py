@@ -159,3 +159,21 @@ def test_jump_over_the_gap_lands_beyond_it_and_stays_on_the_terrain(tmp_path):
     m = track(tmp_path, progress=False, plot=False)  # MuJoCo with the ground tiled around the gap
     assert not m["fell"] and m["base_pos_err_final_m"] <= 0.05
     assert '"group":"terrain"' in write_viewer(tmp_path, fps=10).read_text()
+
+
+def test_start_pose_moves_the_robot_and_stands_it_on_the_surface_under_it():
+    doc = _doc(boxes=[{"x": [1.0, 3.0], "y": [-2.0, 2.0], "height": 0.1}])
+    doc["start"] = {"x": 2.0, "y": -0.5, "yaw_deg": 90.0}
+    robot, tr = build(parse_task(doc))
+    lay = tr.layout
+    s0 = tr.lb[lay.s_idx(0)]
+    np.testing.assert_array_equal(s0, tr.ub[lay.s_idx(0)])
+    assert s0[0] == 2.0 and s0[1] == -0.5 and s0[5] == pytest.approx(np.pi / 2)
+    assert s0[2] == pytest.approx(robot.q_stand[2] + 0.1)  # on the box
+    S = tr.split(tr.initial_guess())[0]
+    from pdircol.model.coordinates import to_pinocchio
+
+    feet = robot.foot_positions(to_pinocchio(S[0]))
+    np.testing.assert_allclose(feet[:, 2], 0.1, atol=1e-9)
+    with pytest.raises(TaskError, match="start.yaw_deg"):
+        parse_task({**doc, "start": {"yaw_deg": "north"}})

@@ -37,11 +37,10 @@ class Bounds:
     initial guess moves the base there)."""
 
     def __init__(self, layout: Layout, task: Task, robot: Robot, dt_lo: np.ndarray, dt_hi: np.ndarray,
-                 start_height: float = 0.0):  # fmt: skip
-        """``start_height``: the height of the surface the robot starts on (terrain; 0 on the ground)."""
-        self.s_stand = s_stand = from_pinocchio(robot.q_stand)
-        if start_height:
-            s_stand[2] += start_height
+                 s_start: np.ndarray | None = None):  # fmt: skip
+        """``s_start``: the start (:func:`pdircol.ocp.footholds.start_pose`; default standing at the origin on the
+        ground)."""
+        self.s_stand = s_stand = from_pinocchio(robot.q_stand) if s_start is None else np.array(s_start, dtype=float)
         box = np.array([np.inf, np.inf, np.nan, TILT_LIMIT, TILT_LIMIT, 2 * np.pi])
         vb = task.base_velocity * np.ones(6)
         lo_w = np.concatenate([-box, robot.q_lower, -vb, -robot.v_limit, -robot.tau_limit])

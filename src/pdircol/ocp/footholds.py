@@ -9,9 +9,12 @@ constraint linear (the choice of surface is combinatorial; TOWR and Deits & Tedr
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..errors import TaskError
+from ..model.coordinates import from_pinocchio, to_pinocchio
 from ..model.terrain import Region, Terrain
 from .layout import Layout
 
@@ -34,19 +37,35 @@ def stance_runs(contacts) -> list[tuple[int, int, int]]:
     return runs
 
 
-def start_height(terrain: Terrain, robot) -> float:
-    """The height of the one surface the robot stands on at the start (at the origin, in its standing pose): every
-    foot on a surface, all at the same height (else a :class:`TaskError`)."""
-    P = robot.foot_positions(robot.q_stand)
+def start_pose(task, robot) -> np.ndarray:
+    """The start in optimizer coordinates: the standing pose moved to ``task.start`` (x, y, yaw) and raised onto
+    the surface under its feet (:func:`start_height`)."""
+    s = from_pinocchio(robot.q_stand)
+    moved = any(task.start)
+    if moved:
+        s[0] += task.start[0]
+        s[1] += task.start[1]
+        s[5] += math.radians(task.start[2])
+    if not task.terrain.flat:
+        h = start_height(task.terrain, robot, to_pinocchio(s) if moved else robot.q_stand)
+        if h:
+            s[2] += h
+    return s
+
+
+def start_height(terrain: Terrain, robot, q=None) -> float:
+    """The height of the one surface the robot stands on at the start (configuration ``q``, default standing at the
+    origin): every foot on a surface, all at the same height (else a :class:`TaskError`)."""
+    P = robot.foot_positions(robot.q_stand if q is None else q)
     surfaces = [terrain.surface(float(x), float(y)) for x, y in P[:, :2]]
     for name, s, (x, y) in zip(robot.feet, surfaces, P[:, :2], strict=True):
         if s is None:
-            raise TaskError("terrain", f"the robot starts standing at the origin, but {name} (x={x:.2f}, y={y:.2f}) "
-                            "is over a gap; move the gap")  # fmt: skip
+            raise TaskError("terrain", f"the robot starts standing, but {name} (x={x:.2f}, y={y:.2f}) is over a gap; "
+                            "move the gap or [start]")  # fmt: skip
     heights = {round(terrain.surface_height(s, float(x)), 12) for s, (x, _) in zip(surfaces, P[:, :2], strict=True)}
     if len(heights) > 1:
-        raise TaskError("terrain", "the robot starts standing at the origin with its feet on surfaces of different "
-                        f"heights ({', '.join(f'{h:g}' for h in sorted(heights))} m); start on one surface")
+        raise TaskError("terrain", "the robot starts standing with its feet on surfaces of different heights "
+                        f"({', '.join(f'{h:g}' for h in sorted(heights))} m); start on one surface ([start])")
     return heights.pop()
 
 

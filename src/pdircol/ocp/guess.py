@@ -78,8 +78,12 @@ def foot_targets(layout: Layout, robot: Robot, s_start: np.ndarray, base: np.nda
                  height: float) -> np.ndarray:  # fmt: skip
     """Target position (K, nfeet, 3) of every foot: footholds in stance, arcs in swing."""
     r = robot
-    p0 = r.foot_positions(r.q_stand)  # (nfeet, 3), z = 0 on the ground
-    p0[:, 2] += s_start[2] - r.q_stand[2]  # the start's surface (0 on the ground)
+    stand = from_pinocchio(r.q_stand)
+    if np.array_equal(s_start[[0, 1, 5]], stand[[0, 1, 5]]):  # at the origin: the standing feet (z = 0)
+        p0 = r.foot_positions(r.q_stand)
+        p0[:, 2] += s_start[2] - r.q_stand[2]  # the start's surface (0 on the ground)
+    else:
+        p0 = r.foot_positions(to_pinocchio(s_start))
     pf = r.foot_positions(to_pinocchio(np.concatenate([base[-1], s_start[6:]])))
     pf[:, 2] = 0.0
     contact = layout.contact  # (K, nfeet)

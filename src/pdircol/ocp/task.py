@@ -61,6 +61,7 @@ class Task:
     guess: dict = field(default_factory=dict)
     accuracy: Tolerance = field(default_factory=Tolerance)
     terrain: Terrain = FLAT  # [terrain]: boxes and gaps (pdircol.model.terrain); flat ground by default
+    start: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [start] x, y (m), yaw_deg: where the robot stands first
     footholds: dict | None = None  # on terrain: the region of every stance run (pdircol.ocp.footholds), resolved
     derived: tuple[str, ...] = ()  # the options set by pdircol.ocp.defaults, not by the task file
     path: str | None = None
@@ -129,8 +130,8 @@ LIMITS = {
 
 def parse_task(doc: dict, path: str | None = None) -> Task:
     """Validate a task dictionary (as read from TOML) and build a :class:`Task`."""
-    check_keys(doc, ("name", "robot", "phases", "goal", "limits", "accuracy", "cost", "solver", "guess", "terrain"),
-                "task")  # fmt: skip
+    check_keys(doc, ("name", "robot", "phases", "goal", "limits", "accuracy", "cost", "solver", "guess", "terrain",
+                      "start"), "task")  # fmt: skip
     name = doc.get("name", Path(path).stem if path else "task")
     if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_.-]{1,100}", name) or name in (".", ".."):
         raise TaskError("name", f"{name!r}: use 1-100 letters, digits, '_', '-' or '.' (it names runs/<name>)")
@@ -144,7 +145,7 @@ def parse_task(doc: dict, path: str | None = None) -> Task:
         name=name, robot=model, feet=list(feet), contacts=masks, knots=knots, goal=goal, equilibrium=equilibrium,
         standing=standing, cost=_parse_cost(table(doc, "cost")), solver=_parse_solver(table(doc, "solver")),
         guess=_parse_guess(table(doc, "guess")), path=path, uniform_dt=uniform,
-        terrain=parse_terrain(table(doc, "terrain")),
+        terrain=parse_terrain(table(doc, "terrain")), start=_parse_start(table(doc, "start")),
         accuracy=_accuracy(table(doc, "accuracy")), **kw,
     )  # fmt: skip
     if all(getattr(task, k) is not None for k in ("knots", "phase_duration", "flight_duration", "liftoff_force")):
@@ -227,6 +228,16 @@ def _parse_goal(goal_t: dict):
     if "z" in goal and goal["z"][1] <= 0:
         raise TaskError("goal.z", "the base must stay above the ground (z > 0)")
     return goal, equilibrium
+
+
+def _parse_start(start: dict) -> tuple[float, float, float]:
+    """``[start]``: the standing pose's base ``x``, ``y`` (m) and ``yaw_deg`` (default the origin)."""
+    check_keys(start, ("x", "y", "yaw_deg"), "start")
+    out = tuple(num(start.get(k, 0.0), f"start.{k}") for k in ("x", "y", "yaw_deg"))
+    for k, v in zip(("x", "y", "yaw_deg"), out, strict=True):
+        if not math.isfinite(v):
+            raise TaskError(f"start.{k}", "must be finite")
+    return out
 
 
 def _parse_cost(cost: dict) -> dict:

@@ -24,7 +24,7 @@ from .constraints import ConstraintSet, paper_constraints
 from .costs import CostTerm, task_costs
 from .defaults import DERIVED, resolve
 from .evaluation import Evaluator
-from .footholds import assign, start_height
+from .footholds import assign, start_pose
 from .guess import sketch
 from .layout import Layout
 from .mesh import Mesh
@@ -50,8 +50,7 @@ class Transcription:
         self.user_constraints, self.user_costs = list(constraints), list(costs)
         self.layout = lay = Layout(task.contacts, self.mesh.knots, robot.nv, robot.nu)
         self.n = lay.n
-        self.start_height = 0.0 if task.terrain.flat else start_height(task.terrain, robot)
-        self.bounds = Bounds(lay, task, robot, self.mesh.dt_lo, self.mesh.dt_hi, self.start_height)
+        self.bounds = Bounds(lay, task, robot, self.mesh.dt_lo, self.mesh.dt_hi, start_pose(task, robot))
         self.lb, self.ub = self.bounds.lo, self.bounds.hi
         self._guess = None
         if not task.terrain.flat and task.footholds is None:  # surfaces from the guess's footholds, once
