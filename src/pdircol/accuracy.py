@@ -136,14 +136,17 @@ def terrain_penetration(traj, samples: int = TERRAIN_SAMPLES) -> np.ndarray:
     out = np.zeros(len(left))
     if traj.terrain.flat or not len(left):
         return out
+    from .model.robot import foot_radius
+
     r, nv = traj.robot, traj.robot.nv
+    swept = traj.terrain.inflated(foot_radius(r))  # the foot spheres' centres, clear of the boxes' sides too
     S, F, _ = traj.knot_rates()
     X = np.concatenate([S, traj.v], axis=1)
     h = traj.t[left + 1] - traj.t[left]
     for i in range(1, samples):
         xs = hermite(X[left], F[left], X[left + 1], F[left + 1], h[:, None], i / samples)
         P = np.array([r.foot_positions(to_pinocchio(x[:nv])) for x in xs])  # (M, nfeet, 3)
-        depth = traj.terrain.height(P[..., 0], P[..., 1]) - P[..., 2]
+        depth = swept.height(P[..., 0], P[..., 1]) - P[..., 2]
         out = np.maximum(out, np.where(np.isfinite(depth), depth, 0.0).max(axis=1))
     return np.maximum(out, 0.0)
 

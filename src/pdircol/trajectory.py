@@ -190,14 +190,18 @@ class Trajectory:
     def _terrain_checks(self, dense: dict) -> dict:
         """Feet against the true terrain (sharp edges): penetration at knots and samples, the stance feet's distance
         from the surface under them (inf over a gap), and the smallest clearance of a foot in the air."""
+        from .model.robot import foot_radius
+
         r, T = self.robot, self.terrain
+        swept = T.inflated(foot_radius(r))  # a foot sphere's centre against the boxes widened by its radius
 
         def gaps(Q, contact):
             P = np.array([r.foot_positions(q) for q in Q])  # (n, nfeet, 3)
             h = T.height(P[..., 0], P[..., 1])
-            below = np.where(np.isfinite(h), h - P[..., 2], -np.inf)
+            hs = swept.height(P[..., 0], P[..., 1])
+            below = np.where(np.isfinite(hs), hs - P[..., 2], -np.inf)
             on = np.abs(P[..., 2] - h)[contact]
-            air = (P[..., 2] - np.where(np.isfinite(h), h, 0.0))[~contact]
+            air = (P[..., 2] - np.where(np.isfinite(hs), hs, 0.0))[~contact]
             return float(below.max()), (float(on.max()) if on.size else 0.0), (float(air.min()) if air.size else np.inf)
 
         pk, on_k, _ = gaps(self.q, self.contact)

@@ -223,6 +223,19 @@ class Terrain:
             dterms_y.append(top * dy)
         return sum(terms), sum(dterms_x), sum(dterms_y)
 
+    def inflated(self, radius: float) -> Terrain:
+        """The terrain a sphere's centre must stay above: every box widened by ``radius`` in x and y (its top and,
+        on a ramp, its slope unchanged). A foot is a sphere around the planner's contact point: its centre may pass
+        within ``radius`` of a box's side only above the box's top."""
+        if self.flat or radius <= 0:
+            return self
+        boxes = []
+        for b in self.boxes:
+            x = (b.x[0] - radius, b.x[1] + radius)
+            boxes.append(Box(x, (b.y[0] - radius, b.y[1] + radius), float(b.top(x[0])) if b.rise else b.height,
+                             b.slope * (x[1] - x[0]) if b.rise else 0.0))  # fmt: skip
+        return Terrain(self.ground, tuple(boxes), self.gaps)
+
     # files ----------------------------------------------------------------------------------------
     def as_dict(self) -> dict:
         """The resolved description, with the keys of the task file's ``[terrain]`` table."""

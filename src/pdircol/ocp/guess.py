@@ -19,7 +19,7 @@ import pinocchio as pin
 from ..errors import TaskError
 from ..model.coordinates import from_pinocchio, to_pinocchio
 from ..model.posture import inverse_kinematics, quasi_static_torque
-from ..model.robot import Robot
+from ..model.robot import Robot, foot_radius
 from ..model.terrain import EDGE_MARGIN, FLAT, Terrain
 from .layout import Layout
 
@@ -106,7 +106,8 @@ def foot_targets(layout: Layout, robot: Robot, s_start: np.ndarray, base: np.nda
     return out
 
 
-def onto_terrain(layout: Layout, targets: np.ndarray, kt: np.ndarray, height: float, terrain: Terrain, feet=None):
+def onto_terrain(layout: Layout, targets: np.ndarray, kt: np.ndarray, height: float, terrain: Terrain, feet=None,
+                 swept: Terrain | None = None):  # fmt: skip
     """Move the footholds of ``targets`` (in place) onto the terrain's surfaces (the nearest point of a foothold
     region, at its height) and lift the swing arcs over what lies between (the clearance field).
 
@@ -137,7 +138,7 @@ def onto_terrain(layout: Layout, targets: np.ndarray, kt: np.ndarray, height: fl
             s = np.clip((kt[a : e + 1] - t0) / max(t1 - t0, 1e-9), 0.0, 1.0)
             fine = np.linspace(0.0, 1.0, 41)
             path = h0 + _smoothstep(fine)[:, None] * (h1 - h0)
-            clear = terrain.clearance_height(path[:, 0], path[:, 1])[0] - path[:, 2]
+            clear = (swept or terrain).clearance_height(path[:, 0], path[:, 1])[0] - path[:, 2]
             bump = height + max(0.0, float(np.max(clear[1:-1] / np.maximum(np.sin(np.pi * fine[1:-1]), 0.2))))
             targets[a : e + 1, j] = h0 + _smoothstep(s)[:, None] * (h1 - h0)
             targets[a : e + 1, j, 2] += bump * np.sin(np.pi * s)
@@ -197,7 +198,8 @@ def sketch(layout: Layout, robot: Robot, s_goal: np.ndarray, swing_height: float
     follow_feet(layout, s_stand, s_goal, base, targets, kt)
     holds = {}
     if not terrain.flat:
-        holds, support = onto_terrain(layout, targets, kt, height, terrain, robot.feet)
+        holds, support = onto_terrain(layout, targets, kt, height, terrain, robot.feet,
+                                      terrain.inflated(foot_radius(robot)))  # fmt: skip
         base[:, 2] += support.mean(axis=1)
     S = np.empty((layout.n_knots, layout.nv))
     qj = s_stand[6:].copy()

@@ -14,7 +14,7 @@ import numpy as np
 import pinocchio as pin
 
 from ..model import meshes
-from ..model.robot import Robot
+from ..model.robot import Robot, foot_spheres
 from ..model.terrain import FLAT, Terrain
 
 # Contact parameters of the feet and the floor (identical on both, so MuJoCo's mixing rules do not matter).
@@ -30,8 +30,6 @@ _SOLIMP = (0.99, 0.999, 0.001, 0.5, 2.0)
 _FLOOR_MARGIN = 1e-6
 # MuJoCo's STL reader refuses files with more faces (e.g. Go1's trunk has 351k): those meshes are decimated.
 _MAX_STL_FACES = 200_000
-# Fallback foot sphere (a robot whose collision model has no sphere at a foot frame).
-_DEFAULT_FOOT_RADIUS = 0.02
 # The ground with gaps: box tiles this deep, within this distance of the origin.
 _TILE_DEPTH = 0.5
 _GROUND_EXTENT = 50.0
@@ -72,38 +70,6 @@ def _set_inertia(body: mujoco.MjsBody, inertia: pin.Inertia | None, scale: float
 def _se3_pos_quat(M: pin.SE3) -> tuple[np.ndarray, np.ndarray]:
     x, y, z, w = pin.Quaternion(M.rotation).coeffs()
     return np.array(M.translation, dtype=float), np.array([w, x, y, z])
-
-
-def _foot_spheres(robot: Robot) -> list[tuple[int, pin.SE3, float]]:
-    """(parent joint, placement in the joint frame, radius) of each foot's contact sphere.
-
-    The sphere of ``robot.collision_model`` on the foot frame's parent joint whose centre is nearest to the
-    foot frame (HyQ: centred on it); a sphere of radius ``_DEFAULT_FOOT_RADIUS`` at the frame otherwise.
-    """
-    model = robot.model
-    out, missing = [], []
-    for name, fid in zip(robot.feet, robot.foot_ids, strict=True):
-        frame = model.frames[fid]
-        best = None
-        if robot.collision_model is not None:
-            for obj in robot.collision_model.geometryObjects:
-                if obj.parentJoint != frame.parentJoint or type(obj.geometry).__name__ != "Sphere":
-                    continue
-                r = float(obj.geometry.radius)
-                d = np.linalg.norm(obj.placement.translation - frame.placement.translation)
-                if d <= r + 0.01 and (best is None or d < best[0]):
-                    best = (d, obj.placement, r)
-        if best is None:
-            missing.append(name)
-            best = (0.0, pin.SE3(np.eye(3), frame.placement.translation.copy()), _DEFAULT_FOOT_RADIUS)
-        out.append((frame.parentJoint, best[1], best[2]))
-    if missing:
-        warnings.warn(
-            f"no collision sphere at the foot frames {', '.join(missing)} of '{robot.name}'; simulating each as "
-            f"a sphere of radius {_DEFAULT_FOOT_RADIUS} m centred on the frame",
-            stacklevel=3,
-        )
-    return out
 
 
 def _add_visuals(spec: mujoco.MjSpec, bodies: dict, robot: Robot, directory: str) -> int:
@@ -180,7 +146,7 @@ def build_spec(robot, friction, timestep, mass_scale, solref, directory, visuals
         mass=0.0,
         density=0.0,
     )
-    spheres = _foot_spheres(robot)
+    spheres = foot_spheres(robot)
     for name, (jid, placement, radius) in zip(robot.feet, spheres, strict=True):
         pos, quat = _se3_pos_quat(placement)
         bodies[jid].add_geom(name=f"{name}_contact", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[radius, 0, 0], pos=pos,

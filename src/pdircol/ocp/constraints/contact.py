@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from ...model.friction import smoothed_cone
+from ...model.robot import foot_radius
 from ...model.terrain import slope_frame
 from ..footholds import knot_surfaces, neighbour_heights
 from ..sparse import Group, Order, int_columns
@@ -121,8 +122,9 @@ class Penetration(ConstraintSet):
         on = np.isfinite(offset[kk, jj])
         sk, sj, ak, aj = kk[on], jj[on], kk[~on], jj[~on]
         sl = slope[sk, sj]
-        knots = _Clearance(task.terrain, "clearance", lambda ev: ev.pK[ak, aj], lambda ev: ev.JK[ak, aj])
-        return [*self._midpoints(layout, task),
+        swept = task.terrain.inflated(foot_radius(robot))  # the foot spheres' centres clear the boxes' sides
+        knots = _Clearance(swept, "clearance", lambda ev: ev.pK[ak, aj], lambda ev: ev.JK[ak, aj])
+        return [*self._midpoints(layout, swept, task.penetration_tolerance),
                 Group("penetration", [(Order.PENETRATION, int(k), int(j)) for k, j in zip(sk, sj, strict=True)], 1,
                       (offset[sk, sj] - tol)[:, None], np.inf,
                       lambda ev: (ev.pK[sk, sj, 2] - sl * ev.pK[sk, sj, 0])[:, None],
@@ -132,7 +134,7 @@ class Penetration(ConstraintSet):
                       -tol, np.inf, lambda ev: knots.value(ev)[:, None],
                       [(layout.s_cols[ak], lambda ev: knots.row(ev)[:, None, :])])]  # fmt: skip
 
-    def _midpoints(self, layout, task):
+    def _midpoints(self, layout, terrain, tol):
         """Feet in the air at the interval midpoints (through ``x_c``: the Hermite-Simpson chain rule)."""
         nv = layout.nv
         pairs = [(int(m), j) for m in range(layout.n_intervals) for j in range(layout.nfeet)
@@ -141,7 +143,7 @@ class Penetration(ConstraintSet):
             return []
         mm, jj = np.array([m for m, _ in pairs]), np.array([j for _, j in pairs])
         kl = layout.interval_left[mm]
-        mid = _Clearance(task.terrain, "clearance_mid", lambda ev: ev.pC[mm, jj], lambda ev: ev.JC[mm, jj])
+        mid = _Clearance(terrain, "clearance_mid", lambda ev: ev.pC[mm, jj], lambda ev: ev.JC[mm, jj])
         row = mid.row  # d (z - h) / d s_c, (n, nv)
 
         def d_left(ev):
@@ -154,7 +156,7 @@ class Penetration(ConstraintSet):
             return np.einsum("ni,ni->n", row(ev), ev.dcdt[mm, :nv])[:, None, None]
 
         return [Group("clearance_mid", [(Order.PENETRATION, -1, m, j) for m, j in pairs], 1,
-                      -task.penetration_tolerance, np.inf, lambda ev: mid.value(ev)[:, None],
+                      -tol, np.inf, lambda ev: mid.value(ev)[:, None],
                       [(layout.w_cols[kl], d_left), (layout.w_cols[kl + 1], d_right), (layout.dt_cols[mm], d_step)])]
 
 
