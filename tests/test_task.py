@@ -119,3 +119,21 @@ def test_task_names_and_node_counts_are_bounded(name, nodes, message):
            "phases": {"contacts": ["1111", "0000", "1111"], **({"nodes": nodes} if nodes else {})}}  # fmt: skip
     with pytest.raises(TaskError, match=re.escape(message)):
         parse_task(doc)
+
+
+def test_a_single_phase_task_and_a_guess_from_a_file(jump_plan, tmp_path):
+    from pdircol.planner import plan
+
+    doc = {"name": "stand", "robot": {"model": "hyq", "feet": ["lf_foot", "rf_foot", "lh_foot", "rh_foot"]},
+           "phases": {"contacts": ["1111"]}, "goal": {"x": 0.0}}  # fmt: skip
+    assert plan(parse_task(doc), progress=False).ok
+    _, out = jump_plan  # [guess] trajectory: start from a plan on file (as --warm-start does)
+    task = (ROOT / "tasks" / "jump_forward.toml").read_text() + f'\n[guess]\ntrajectory = "{out}"\n'
+    (tmp_path / "t.toml").write_text(task)
+    from pdircol.ocp.task import load_task
+
+    p = plan(load_task(tmp_path / "t.toml"), progress=False)
+    assert p.ok and p.report["warm_start"] == str(out / "trajectory.npz") and p.report["iterations"] <= 5
+    (tmp_path / "u.toml").write_text(task.replace(str(out), str(tmp_path / "nowhere")))
+    with pytest.raises(TaskError, match="guess.trajectory"):
+        plan(load_task(tmp_path / "u.toml"), progress=False)

@@ -109,12 +109,14 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-TRACK_EPILOG = """exit codes: 0 tracked without falling, 1 the robot fell (track.json is still written),
+TRACK_EPILOG = """exit codes: 0 tracked without falling, 1 the robot fell or ended more than 5 cm or 10 deg off the
+plan's final base pose (track.json is still written),
 2 bad input (no plan in DIR, malformed option), 3 internal error.
 """
 
 
 MAX_HOLD_S = 60.0  # track --hold
+OFF_PLAN_M, OFF_PLAN_DEG = 0.05, 10.0  # track: ends this far from the plan's final base pose = not executed
 MAX_FPS = 120  # render / view --fps
 MIN_SPEED = 0.05  # render --speed in [0.05, 20]
 MAX_SIZE = 4096  # render --size, pixels per side
@@ -259,13 +261,19 @@ def _cmd_track(args) -> int:
         noise=args.noise, feedback=not args.no_feedback, seed=args.seed, hold=args.hold,
     )  # fmt: skip
     m = track(args.dir, opts, progress=not args.quiet, plot=not args.no_plot)
+    off = m["base_pos_err_final_m"] > OFF_PLAN_M or m["base_rot_err_final_deg"] > OFF_PLAN_DEG
+    verdict = "tracked"
+    if m["fell"]:
+        verdict = "FELL"
+    elif off:
+        verdict = f"OFF THE PLAN (> {100 * OFF_PLAN_M:g} cm or {OFF_PLAN_DEG:g} deg)"
     print(
-        f"{'FELL' if m['fell'] else 'tracked'}: base error final {m['base_pos_err_final_m'] * 100:.1f} cm / "
+        f"{verdict}: base error final {m['base_pos_err_final_m'] * 100:.1f} cm / "
         f"{m['base_rot_err_final_deg']:.1f} deg (max {m['base_pos_err_max_m'] * 100:.1f} cm / "
         f"{m['base_rot_err_max_deg']:.1f} deg), foot slip {m['foot_slip_max_m'] * 1000:.1f} mm, "
         f"max |tau| {m['tau_abs_max']:.0f} Nm, real-time factor {m['realtime_factor']:.1f} -> {args.dir}/track.json"
     )
-    return 1 if m["fell"] else 0
+    return 1 if m["fell"] or off else 0
 
 
 def _input_error(field, msg):

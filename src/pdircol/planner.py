@@ -21,13 +21,14 @@ from pathlib import Path
 import numpy as np
 
 from .accuracy import IntervalErrors, rollout_errors, terrain_penetration
+from .errors import TaskError
 from .model.coordinates import base_rpy, from_pinocchio
 from .model.robot import Robot, load_robot
 from .ocp.defaults import limits_used, resolve
 from .ocp.mesh import Mesh, refine
 from .ocp.task import Task
 from .ocp.transcription import Transcription
-from .rundir import REPORT, clear_derived, read_plan, write_json
+from .rundir import REPORT, clear_derived, plan_file, read_plan, write_json
 from .solvers.ipopt import SolveResult, solve
 from .trajectory import Trajectory
 
@@ -303,6 +304,11 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
     :class:`~pdircol.ocp.costs.CostTerm`), added to the task's on every mesh.
     """
     start = warm_start
+    if start is None and task.guess.get("trajectory"):  # the task file's [guess] trajectory
+        start = task.guess["trajectory"]
+        if not Path(start).exists():
+            raise TaskError("guess.trajectory", f"no plan at '{start}'; run 'pdircol plan' for it first")
+        start = str(plan_file(start))
     t0 = time.perf_counter()
     robot = load_robot(task.robot, task.feet, standing=task.standing, torque_limit=task.torque)
     if progress:

@@ -106,6 +106,10 @@ class Group:
         self.lo = np.broadcast_to(np.asarray(self.lo, dtype=float), shape)
         self.hi = np.broadcast_to(np.asarray(self.hi, dtype=float), shape)
         self.parts = [p if isinstance(p, Part) else Part(*p) for p in self.parts]
+        if not self.nb:  # an empty group (e.g. no phase switch in a one-phase task): laid out as nothing
+            for part in self.parts:
+                part.cols = np.zeros((0, 0), dtype=int)
+            return
         for part in self.parts:
             part.cols = np.asarray(part.cols, dtype=int).reshape(self.nb, -1)
             if not callable(part.value):

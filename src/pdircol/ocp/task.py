@@ -144,7 +144,7 @@ def parse_task(doc: dict, path: str | None = None) -> Task:
     task = Task(
         name=name, robot=model, feet=list(feet), contacts=masks, knots=knots, goal=goal, equilibrium=equilibrium,
         standing=standing, cost=_parse_cost(table(doc, "cost")), solver=_parse_solver(table(doc, "solver")),
-        guess=_parse_guess(table(doc, "guess")), path=path, uniform_dt=uniform,
+        guess=_parse_guess(table(doc, "guess"), path), path=path, uniform_dt=uniform,
         terrain=parse_terrain(table(doc, "terrain")), start=_parse_start(table(doc, "start")),
         accuracy=_accuracy(table(doc, "accuracy")), **kw,
     )  # fmt: skip
@@ -265,11 +265,22 @@ def _parse_solver(solver: dict) -> dict:
     return dict(solver)
 
 
-def _parse_guess(guess: dict) -> dict:
+def _parse_guess(guess: dict, path: str | None) -> dict:
+    """``[guess]``: ``dt`` (the first step of every interval) and ``trajectory`` (a plan's ``trajectory.npz`` or run
+    directory to start from, relative to the task file; ``--warm-start`` overrides it)."""
     check_keys(guess, ("dt", "trajectory"), "guess")
+    out = dict(guess)
     if "dt" in guess:
         num(guess["dt"], "guess.dt", True)
-    return dict(guess)
+    if "trajectory" in guess:
+        t = guess["trajectory"]
+        if not isinstance(t, str) or not t:
+            raise TaskError("guess.trajectory", "give the path of a trajectory.npz (or its run directory)")
+        p = Path(t)
+        if path and not p.is_absolute():
+            p = Path(path).parent / p
+        out["trajectory"] = str(p)
+    return out
 
 
 def _accuracy(table: dict) -> Tolerance:
