@@ -209,14 +209,15 @@ def _round_line(rec) -> str:
 
 
 def solve_accurately(task: Task, robot: Robot, tr: Transcription, y0, options: dict, first_options: dict,
-                     progress: bool = True, build_start: float | None = None):  # fmt: skip
+                     progress: bool = True, build_start: float | None = None,
+                     multipliers: dict | None = None):  # fmt: skip
     """Solve, measure every interval's error, refine and re-solve (warm) until accurate or out of rounds.
 
     Returns ``(transcription, result, errors, rounds)`` of the plan to keep: the last round, or the round before it
     when a refinement round did not converge (its record says so). ``result`` carries the totals of all rounds.
     """
     tol = task.accuracy
-    res = solve(tr, y0=y0, options=first_options, progress=progress, build_start=build_start)
+    res = solve(tr, y0=y0, options=first_options, progress=progress, build_start=build_start, multipliers=multipliers)
     rounds, spent = [], []  # spent: the SolveResult of every round, kept or not
     split = 0
     while True:
@@ -320,7 +321,11 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
     task = tr.task  # with the footholds on terrain
     opts = solver_options(task, options)
     first = WARM_START_OPTIONS | opts if start is not None else opts
-    tr, res, errors, rounds = solve_accurately(task, robot, tr, y0, opts, first, progress, build_start=t0)
+    # a Plan of the same problem size on the same mesh: its IPOPT multipliers too (the re-plan case)
+    same = isinstance(start, Plan) and mesh is start.mesh and start.solve.n_constraints == tr.constraint_structure().m
+    mult = start.solve.multipliers if same else None
+    tr, res, errors, rounds = solve_accurately(task, robot, tr, y0, opts, first, progress, build_start=t0,
+                                               multipliers=mult)  # fmt: skip
     traj = Trajectory.from_solution(tr, res.y)
     dense = traj.sample()
     checks = verify_trajectory(traj, task.friction, dense, errors)

@@ -74,6 +74,15 @@ class SolveResult:
     constraint_violation: float
     timing: dict = field(default_factory=dict)
     interrupted: int | None = None  # the signal (SIGINT, SIGTERM) that stopped the solve, if one did
+    multipliers: dict | None = field(default=None, repr=False)  # IPOPT's at the end: g, x_L, x_U (scaled problem)
+
+
+# Starting from a previous solution and its multipliers: keep the point and the multipliers where they are (IPOPT's
+# warm-start pushes of 1e-3 would move both away from the bounds they are at).
+WARM_START_MULTIPLIER_OPTIONS = {
+    "warm_start_init_point": "yes", "warm_start_bound_push": 1e-9, "warm_start_bound_frac": 1e-9,
+    "warm_start_slack_bound_push": 1e-9, "warm_start_slack_bound_frac": 1e-9, "warm_start_mult_bound_push": 1e-9,
+}  # fmt: skip
 
 
 class Interrupts:
@@ -186,8 +195,10 @@ class _Problem:
 
 
 def solve(tr: Transcription, y0: np.ndarray | None = None, options: dict | None = None, progress: bool = True,
-          build_start: float | None = None) -> SolveResult:  # fmt: skip
-    """Solve the NLP from ``y0`` (default: the transcription's initial guess)."""
+          build_start: float | None = None, multipliers: dict | None = None) -> SolveResult:  # fmt: skip
+    """Solve the NLP from ``y0`` (default: the transcription's initial guess); with ``multipliers`` (a previous
+    :attr:`SolveResult.multipliers` of an NLP of the same size) IPOPT starts from them too
+    (``warm_start_init_point``)."""
     t_build = time.perf_counter() if build_start is None else build_start
     y0 = tr.initial_guess() if y0 is None else np.clip(y0, tr.lb, tr.ub)
     interrupts = Interrupts()
@@ -206,8 +217,13 @@ def solve(tr: Transcription, y0: np.ndarray | None = None, options: dict | None 
                                "option with a value of its type and range (--ipopt, [solver] ipopt)") from None
     build_time = time.perf_counter() - t_build
     t0 = time.perf_counter()
+    start = {}
+    if multipliers is not None and len(multipliers["g"]) == cb.m and len(multipliers["x_L"]) == tr.n:
+        for k, v in WARM_START_MULTIPLIER_OPTIONS.items():
+            nlp.add_option(k, v)
+        start = {"lagrange": multipliers["g"], "zl": multipliers["x_L"], "zu": multipliers["x_U"]}
     with interrupts:
-        z, info = nlp.solve(y0 / cb.scale)
+        z, info = nlp.solve(y0 / cb.scale, **start)
     solve_time = time.perf_counter() - t0
     y = np.asarray(z) * cb.scale
     code = int(info["status"])
@@ -222,4 +238,5 @@ def solve(tr: Transcription, y0: np.ndarray | None = None, options: dict | None 
         objective=float(info["obj_val"]), solve_time_s=solve_time, build_time_s=build_time,
         n_variables=tr.n, n_constraints=cb.m, constraint_violation=viol,
         timing={"evaluation_s": cb.eval_time, "evaluations": dict(cb.n_evals)}, interrupted=interrupts.signal,
+        multipliers={k: np.array(info[f"mult_{k}"], dtype=float) for k in ("g", "x_L", "x_U")},
     )  # fmt: skip
