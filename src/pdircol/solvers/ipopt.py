@@ -23,7 +23,9 @@ DEFAULT_OPTIONS = {
     "constr_viol_tol": 1e-8,
     "acceptable_tol": 1e-4,
     "acceptable_constr_viol_tol": 1e-7,
-    "max_iter": 3000,
+    # Per solve (refinement round). Every shipped, minimal and terrain task converges in at most 572 iterations over
+    # all its rounds; at 3000 a jump to an unreachable goal (x >= 5 m) took 44 s to report failure, at 1000 15 s.
+    "max_iter": 1000,
     "hessian_approximation": "limited-memory",
     # Measured over 5 start perturbations (1e-9) on the trot: median 59 iterations / 2.3 s with these two,
     # 91 / 4.4 s with IPOPT's defaults (history 10, low-rank updates by extra back-solves); the jump is
