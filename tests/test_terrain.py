@@ -105,7 +105,7 @@ def test_bad_terrain_input_names_the_field(terrain, field, message):
 
 
 @pytest.mark.parametrize("terrain, message", [
-    ({"gaps": [{"x": [0.3, 0.45]}]}, "lf_foot .* is over a gap"),  # a front foot over the gap
+    ({"gaps": [{"x": [0.3, 0.45]}]}, "lf_foot .* has no surface under it"),  # a front foot over the gap
     ({"boxes": [{"x": [0.3, 0.5], "y": [-1, 1], "height": 0.1}]}, "surfaces of different heights"),
     ({"gaps": [{"x": [0.45, 5.0]}]}, "no surface under lf_foot at the goal"),  # nothing to land on ahead
 ])  # fmt: skip

@@ -60,8 +60,8 @@ def start_height(terrain: Terrain, robot, q=None) -> float:
     surfaces = [terrain.surface(float(x), float(y)) for x, y in P[:, :2]]
     for name, s, (x, y) in zip(robot.feet, surfaces, P[:, :2], strict=True):
         if s is None:
-            raise TaskError("terrain", f"the robot starts standing, but {name} (x={x:.2f}, y={y:.2f}) is over a gap; "
-                            "move the gap or [start]")  # fmt: skip
+            raise TaskError("terrain", f"the robot starts standing, but {name} (x={x:.2f}, y={y:.2f}) has no surface "
+                            "under it (a gap, or no ground there); move the terrain or [start]")  # fmt: skip
     heights = {round(terrain.surface_height(s, float(x)), 12) for s, (x, _) in zip(surfaces, P[:, :2], strict=True)}
     if len(heights) > 1:
         raise TaskError("terrain", "the robot starts standing with its feet on surfaces of different heights "
