@@ -114,8 +114,8 @@ def _base_world_speed(q, v):
 
 
 def _terrain_cell(terrain) -> str:
-    parts = [f"box {b.x[1] - b.x[0]:.2f} m long, {100 * b.height:.0f} cm high at x={b.x[0]:.2f}" for b in terrain.boxes]
-    parts = [p for p, b in zip(parts, terrain.boxes, strict=True) if not b.rise]
+    parts = [f"box {b.x[1] - b.x[0]:.2f} m long, {100 * b.height:.0f} cm high at x={b.x[0]:.2f}" for b in terrain.boxes
+             if not b.rise]
     parts += [f"ramp of {np.degrees(np.arctan(b.slope)):.0f} deg from x={b.x[0]:.2f}" for b in terrain.boxes if b.rise]
     parts += [f"gap {g.x[1] - g.x[0]:.2f} m at x={g.x[0]:.3f}" for g in terrain.gaps]
     return "; ".join(parts)

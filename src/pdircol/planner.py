@@ -230,8 +230,6 @@ def solve_accurately(task: Task, robot: Robot, tr: Transcription, y0, options: d
             print(_round_line(rounds[-1]), file=sys.stderr, flush=True)
         if not res.converged or ratio.max(initial=0.0) <= 1.0 or len(rounds) > tol.max_rounds:
             break
-        if res.interrupted is not None:
-            break
         t_build = time.perf_counter()
         mesh, y_next = refine(tr.mesh, tr.layout, res.y, tr.state_rates(res.y), ratio, task.uniform_dt)
         split = int(np.sum(ratio > 1.0))

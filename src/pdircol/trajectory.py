@@ -145,10 +145,12 @@ class Trajectory:
         )
         speed, drift, margin = 0.0, 0.0, np.inf
         tilted = any(b.rise for b in self.terrain.boxes)  # cones about the surface normals (ramps)
+        P_knots = np.array([r.foot_positions(q) for q in self.q])  # (N, nfeet, 3)
+        P_dense = np.array([r.foot_positions(q) for q in dense["q"]])
         touchdown = {}
         for k in range(len(self.t)):
             mask = self.contacts[self.phase[k]]
-            p = r.foot_positions(self.q[k])
+            p = P_knots[k]
             vel = r.foot_velocities(self.q[k], self.v[k])
             stance = [j for j in range(r.nfeet) if mask[j]]
             for i, j in enumerate(stance):
@@ -163,18 +165,16 @@ class Trajectory:
         stance_dense = dense["contact"]
         forces = dense["forces"]
         if tilted:
-            P = np.array([r.foot_positions(q) for q in dense["q"]])
-            forces = np.einsum("nfji,nfj->nfi", self.terrain.surface_frame(P[..., 0], P[..., 1]), forces)
+            frames = self.terrain.surface_frame(P_dense[..., 0], P_dense[..., 1])
+            forces = np.einsum("nfji,nfj->nfi", frames, forces)
         m_dense = friction.margin(forces, mu)
         if stance_dense.any():
             margin = min(margin, float(m_dense[stance_dense].min()))
         if self.terrain.flat:
-            pen_knots = max(float(-r.foot_positions(q)[:, 2].min()) for q in self.q)
-            pen_dense = max(float(-r.foot_positions(q)[:, 2].min()) for q in dense["q"])
+            pen_knots, pen_dense = float(-P_knots[..., 2].min()), float(-P_dense[..., 2].min())
             terrain = {}
         else:
-            terrain = self._terrain_checks(dense)
-            pen_knots, pen_dense = terrain.pop("_pen_knots"), terrain.pop("_pen_dense")
+            pen_knots, pen_dense, terrain = self._terrain_checks(P_knots, P_dense, dense["contact"])
         return terrain | {
             "eta_max_nodes": eta_nodes,
             "eta_max_dense": eta_dense,
@@ -187,16 +187,16 @@ class Trajectory:
             "torque_limit_ratio_max": float(np.max(np.abs(self.tau) / r.tau_limit)),
         }
 
-    def _terrain_checks(self, dense: dict) -> dict:
-        """Feet against the true terrain (sharp edges): penetration at knots and samples, the stance feet's distance
-        from the surface under them (inf over a gap), and the smallest clearance of a foot in the air."""
+    def _terrain_checks(self, P_knots: np.ndarray, P_dense: np.ndarray, contact_dense: np.ndarray):
+        """Feet (positions at the knots and samples) against the true terrain, sharp edges and all: penetration at
+        the knots and at the samples, and the checks only terrain has (the stance feet's distance from the surface
+        under them, inf over a gap; the smallest clearance of a foot in the air)."""
         from .model.robot import foot_radius
 
         r, T = self.robot, self.terrain
         swept = T.inflated(foot_radius(r))  # a foot sphere's centre against the boxes widened by its radius
 
-        def gaps(Q, contact):
-            P = np.array([r.foot_positions(q) for q in Q])  # (n, nfeet, 3)
+        def gaps(P, contact):  # P (n, nfeet, 3)
             h = T.height(P[..., 0], P[..., 1])
             hs = swept.height(P[..., 0], P[..., 1])
             below = np.where(np.isfinite(hs), hs - P[..., 2], -np.inf)
@@ -204,10 +204,9 @@ class Trajectory:
             air = (P[..., 2] - np.where(np.isfinite(hs), hs, 0.0))[~contact]
             return float(below.max()), (float(on.max()) if on.size else 0.0), (float(air.min()) if air.size else np.inf)
 
-        pk, on_k, _ = gaps(self.q, self.contact)
-        pd, on_d, air_d = gaps(dense["q"], dense["contact"])
-        return {"_pen_knots": pk, "_pen_dense": pd, "foot_on_surface_error_max_m": max(on_k, on_d),
-                "swing_clearance_min_m": air_d}
+        pk, on_k, _ = gaps(P_knots, self.contact)
+        pd, on_d, air_d = gaps(P_dense, contact_dense)
+        return pk, pd, {"foot_on_surface_error_max_m": max(on_k, on_d), "swing_clearance_min_m": air_d}
 
     def _stance_id(self, k, j):
         """Index of the stance interval of foot ``j`` that knot ``k`` is in (changes after each flight)."""

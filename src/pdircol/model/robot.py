@@ -431,4 +431,6 @@ def foot_spheres(robot: Robot, warn: bool = True) -> list[tuple[int, pin.SE3, fl
 def foot_radius(robot: Robot) -> float:
     """The largest foot sphere's radius (m): the planner's contact points are the sphere centres, so terrain that a
     foot in the air must clear is widened by it (:meth:`pdircol.model.terrain.Terrain.inflated`)."""
-    return max(r for _, _, r in foot_spheres(robot, warn=False))
+    if getattr(robot, "_foot_radius", None) is None:  # once per robot: a walk over its collision geometry
+        robot._foot_radius = max(r for _, _, r in foot_spheres(robot, warn=False))
+    return robot._foot_radius

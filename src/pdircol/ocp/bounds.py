@@ -40,7 +40,7 @@ class Bounds:
                  s_start: np.ndarray | None = None):  # fmt: skip
         """``s_start``: the start (:func:`pdircol.ocp.footholds.start_pose`; default standing at the origin on the
         ground)."""
-        self.s_stand = s_stand = from_pinocchio(robot.q_stand) if s_start is None else np.array(s_start, dtype=float)
+        self.s_start = s_stand = from_pinocchio(robot.q_stand) if s_start is None else np.array(s_start, dtype=float)
         box = np.array([np.inf, np.inf, np.nan, TILT_LIMIT, TILT_LIMIT, 2 * np.pi])
         vb = task.base_velocity * np.ones(6)
         lo_w = np.concatenate([-box, robot.q_lower, -vb, -robot.v_limit, -robot.tau_limit])

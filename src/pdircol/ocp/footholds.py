@@ -69,7 +69,7 @@ def start_height(terrain: Terrain, robot, q=None) -> float:
     return heights.pop()
 
 
-def assign(terrain: Terrain, contacts, feet, holds: dict, start_surfaces=None) -> dict:
+def assign(terrain: Terrain, contacts, feet, holds: dict) -> dict:
     """The region of every stance run from the guess's footholds ``holds[(foot, first phase)] = (x, y)``; the
     first stance of every foot (the start) is where it stands (:func:`start_height`)."""
     out = {}

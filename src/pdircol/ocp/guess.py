@@ -177,18 +177,13 @@ def follow_feet(layout: Layout, s_start: np.ndarray, s_goal: np.ndarray, base: n
         base[:, i] = s_start[i] + a * (s_goal[i] - s_start[i])
 
 
-def kinematic_guess(layout: Layout, robot: Robot, s_goal: np.ndarray, swing_height: float,
-                    dts: np.ndarray, terrain: Terrain = FLAT) -> np.ndarray:  # fmt: skip
-    """The initial guess ``y`` on ``layout`` with interval steps ``dts``, from standing to the goal pose
-    ``s_goal`` (optimizer coordinates), swing feet lifted by ``swing_height`` (a default if 0); on ``terrain``
-    the footholds on its surfaces and the base raised with the feet (:func:`onto_terrain`)."""
-    return sketch(layout, robot, s_goal, swing_height, dts, terrain)[0]
-
-
 def sketch(layout: Layout, robot: Robot, s_goal: np.ndarray, swing_height: float, dts: np.ndarray,
            terrain: Terrain = FLAT, s_start: np.ndarray | None = None) -> tuple[np.ndarray, dict]:  # fmt: skip
-    """:func:`kinematic_guess` and its footholds ``{(foot, first phase): (x, y)}`` (empty on flat ground);
-    ``s_start``: the start (default standing at the origin on the ground)."""
+    """The initial guess ``y`` on ``layout`` with interval steps ``dts``, from ``s_start`` (default standing at the
+    origin on the ground) to the goal pose ``s_goal`` (optimizer coordinates), swing feet lifted by ``swing_height``
+    (a default if 0); on ``terrain`` the footholds on its surfaces and the base raised with the feet
+    (:func:`onto_terrain`). Returns ``(y, footholds)``, the footholds ``{(foot, first phase): (x, y)}`` (empty on
+    flat ground)."""
     r = robot
     s_stand = from_pinocchio(robot.q_stand) if s_start is None else s_start
     kt = layout.knot_times(dts)

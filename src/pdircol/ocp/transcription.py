@@ -99,7 +99,7 @@ class Transcription:
             need = max(t.phase_duration[0], t.flight_duration[0] if not any(t.contacts[p]) else 0.0)
             if len(iv) and dts[iv].sum() < need:
                 dts[iv] = np.minimum(need / len(iv) * 1.05, hi[iv])
-        return sketch(lay, self.robot, self.bounds.goal_target, t.swing_height, dts, t.terrain, self.bounds.s_stand)
+        return sketch(lay, self.robot, self.bounds.goal_target, t.swing_height, dts, t.terrain, self.bounds.s_start)
 
     # constraints ------------------------------------------------------------------------------------
     def constraint_structure(self) -> ConstraintStructure:

@@ -9,6 +9,7 @@ import numpy as np
 
 from ..sparse import BoundaryItem, Group, Order, int_columns
 from .base import ConstraintSet
+from .contact import above_plane, above_plane_jacobian
 
 
 def _switch_knots(layout):
@@ -23,6 +24,13 @@ def landing_boundaries(layout) -> list[int]:
 def landing_feet(layout) -> list[tuple[int, int]]:
     """``(boundary, foot)`` of every foot that lands."""
     return [(bi, j) for bi in landing_boundaries(layout) for j in layout.boundaries[bi].landing]
+
+
+def landing_points(layout):
+    """``(guards, knots, feet)``: every landing ``(boundary, foot)`` with its pre-impact knot and foot index."""
+    km, _ = _switch_knots(layout)
+    guards = landing_feet(layout)
+    return guards, km[[bi for bi, _ in guards]], np.array([j for _, j in guards], dtype=int)
 
 
 def _key(bi, item, *foot):
@@ -93,37 +101,27 @@ class LandingGuard(ConstraintSet):
 
     name = "guard"
 
-    def _points(self, layout):
-        km, _ = _switch_knots(layout)
-        guards = landing_feet(layout)
-        return guards, km[[bi for bi, _ in guards]], np.array([j for _, j in guards], dtype=int)
-
     def velocity_points(self, layout, task, robot):
         if task.footholds is None:
             return super().velocity_points(layout, task, robot)
-        return self._points(layout)[1:]
+        return landing_points(layout)[1:]
 
     def groups(self, layout, task, robot):
-        guards, gk, gj = self._points(layout)
-        hi = task.guard_tolerance
+        guards, gk, gj = landing_points(layout)
         keys = [_key(bi, BoundaryItem.GUARD, j) for bi, j in guards]
         if task.footholds is None:
-            out = [Group("guard", keys, 1, -np.inf, hi, lambda ev: ev.pK[gk, gj, 2][:, None],
-                         [(layout.s_cols[gk], lambda ev: ev.JK[gk, gj, 2][:, None])])]  # fmt: skip
-        else:  # on terrain: the plane z = offset + slope x of the surface the foot lands on
-            regions = [task.footholds[(j, bi + 1)] for bi, j in guards]
-            off = np.array([r.offset for r in regions]).reshape(-1, 1)
-            sl = np.array([r.slope for r in regions])
-            out = [Group("guard", keys, 1, -np.inf, hi + off,
-                         lambda ev: (ev.pK[gk, gj, 2] - sl * ev.pK[gk, gj, 0])[:, None],
-                         [(layout.s_cols[gk],
-                           lambda ev: (ev.JK[gk, gj, 2] - sl[:, None] * ev.JK[gk, gj, 0])[:, None])])]  # fmt: skip
-        if task.footholds is not None:
-            out.append(Group("guard_approach", [_key(bi, BoundaryItem.GUARD_APPROACH, j) for bi, j in guards], 1,
-                             -np.inf, 0.0, lambda ev: ev.velK[gk, gj, 2][:, None],
-                             [(layout.s_cols[gk], lambda ev: ev.WsK[gk, gj, 2][:, None]),
-                              (layout.v_cols[gk], lambda ev: ev.WvK[gk, gj, 2][:, None])]))  # fmt: skip
-        return out
+            return [Group("guard", keys, 1, -np.inf, task.guard_tolerance, lambda ev: ev.pK[gk, gj, 2][:, None],
+                          [(layout.s_cols[gk], lambda ev: ev.JK[gk, gj, 2][:, None])])]  # fmt: skip
+        # on terrain: on the plane z = offset + slope x of the surface the foot lands on, and approaching it
+        regions = [task.footholds[(j, bi + 1)] for bi, j in guards]
+        off = np.array([r.offset for r in regions]).reshape(-1, 1)
+        sl = np.array([r.slope for r in regions])
+        approach = [_key(bi, BoundaryItem.GUARD_APPROACH, j) for bi, j in guards]
+        return [Group("guard", keys, 1, -np.inf, task.guard_tolerance + off, lambda ev: above_plane(ev, gk, gj, sl),
+                      [(layout.s_cols[gk], lambda ev: above_plane_jacobian(ev, gk, gj, sl))]),
+                Group("guard_approach", approach, 1, -np.inf, 0.0, lambda ev: ev.velK[gk, gj, 2][:, None],
+                      [(layout.s_cols[gk], lambda ev: ev.WsK[gk, gj, 2][:, None]),
+                       (layout.v_cols[gk], lambda ev: ev.WvK[gk, gj, 2][:, None])])]  # fmt: skip
 
 
 class TouchdownSpeed(ConstraintSet):
@@ -132,20 +130,15 @@ class TouchdownSpeed(ConstraintSet):
 
     name = "touchdown_speed"
 
-    def _points(self, layout):
-        km, _ = _switch_knots(layout)
-        guards = landing_feet(layout)
-        return guards, km[[bi for bi, _ in guards]], np.array([j for _, j in guards], dtype=int)
-
     def velocity_points(self, layout, task, robot):
         if not math.isfinite(task.touchdown_speed):
             return super().velocity_points(layout, task, robot)
-        return self._points(layout)[1:]
+        return landing_points(layout)[1:]
 
     def groups(self, layout, task, robot):
         if not math.isfinite(task.touchdown_speed):
             return []
-        guards, gk, gj = self._points(layout)
+        guards, gk, gj = landing_points(layout)
         vt = task.touchdown_speed
         return [Group("touchdown_speed", [_key(bi, BoundaryItem.TOUCHDOWN_SPEED, j) for bi, j in guards], 2, -vt, vt,
                       lambda ev: ev.velK[gk, gj, :2],

@@ -13,6 +13,19 @@ from ..sparse import Group, Order, int_columns
 from .base import ConstraintSet
 
 
+def above_plane(ev, k, j, slope):
+    """``z - slope x`` of feet ``j`` at knots ``k``, ``(n, 1)``: the height over a surface ``z = offset + slope x``
+    is this minus ``offset``."""
+    p = ev.pK[k, j]
+    return (p[:, 2] - slope * p[:, 0])[:, None]
+
+
+def above_plane_jacobian(ev, k, j, slope):
+    """The derivative of :func:`above_plane` w.r.t. the knots' ``s``, ``(n, 1, nv)``."""
+    J = ev.JK[k, j]
+    return (J[:, 2] - slope[:, None] * J[:, 0])[:, None, :]
+
+
 def stance_points(layout):
     """``drift``: (knot, foot, touchdown knot) of every stance foot after its touchdown; ``speed``: (knot, foot)
     of those whose velocity is not already zero by the impact map (post-impact knots: ``Jc v+ = 0`` exactly)."""
@@ -126,10 +139,8 @@ class Penetration(ConstraintSet):
         knots = _Clearance(swept, "clearance", lambda ev: ev.pK[ak, aj], lambda ev: ev.JK[ak, aj])
         return [*self._midpoints(layout, swept, task.penetration_tolerance),
                 Group("penetration", [(Order.PENETRATION, int(k), int(j)) for k, j in zip(sk, sj, strict=True)], 1,
-                      (offset[sk, sj] - tol)[:, None], np.inf,
-                      lambda ev: (ev.pK[sk, sj, 2] - sl * ev.pK[sk, sj, 0])[:, None],
-                      [(layout.s_cols[sk],
-                        lambda ev: (ev.JK[sk, sj, 2] - sl[:, None] * ev.JK[sk, sj, 0])[:, None, :])]),
+                      (offset[sk, sj] - tol)[:, None], np.inf, lambda ev: above_plane(ev, sk, sj, sl),
+                      [(layout.s_cols[sk], lambda ev: above_plane_jacobian(ev, sk, sj, sl))]),
                 Group("clearance", [(Order.PENETRATION, int(k), int(j)) for k, j in zip(ak, aj, strict=True)], 1,
                       -tol, np.inf, lambda ev: knots.value(ev)[:, None],
                       [(layout.s_cols[ak], lambda ev: knots.row(ev)[:, None, :])])]  # fmt: skip
@@ -211,15 +222,12 @@ class StanceSpeed(ConstraintSet):
 
     name = "stance_speed"
 
-    def _points(self, layout):
-        return int_columns(stance_points(layout)[1], 2)
-
     def velocity_points(self, layout, task, robot):
-        return tuple(self._points(layout))
+        return tuple(int_columns(stance_points(layout)[1], 2))
 
     def groups(self, layout, task, robot):
         speed = stance_points(layout)[1]
-        sk, sj = self._points(layout)
+        sk, sj = int_columns(speed, 2)
         box = task.stance_speed / np.sqrt(3.0)
         return [Group("stance_speed", [(Order.STANCE, k, j, 1) for k, j in speed], 3, -box, box,
                       lambda ev: ev.velK[sk, sj],
