@@ -136,7 +136,7 @@ def terrain_penetration(traj, samples: int = TERRAIN_SAMPLES) -> np.ndarray:
     out = np.zeros(len(left))
     if traj.terrain.flat or not len(left):
         return out
-    from .model.robot import foot_radius
+    from .model.feet import foot_radius
 
     r, nv = traj.robot, traj.robot.nv
     swept = traj.terrain.inflated(foot_radius(r))  # the foot spheres' centres, clear of the boxes' sides too

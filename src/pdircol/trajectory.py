@@ -191,7 +191,7 @@ class Trajectory:
         """Feet (positions at the knots and samples) against the true terrain, sharp edges and all: penetration at
         the knots and at the samples, and the checks only terrain has (the stance feet's distance from the surface
         under them, inf over a gap; the smallest clearance of a foot in the air)."""
-        from .model.robot import foot_radius
+        from .model.feet import foot_radius
 
         r, T = self.robot, self.terrain
         swept = T.inflated(foot_radius(r))  # a foot sphere's centre against the boxes widened by its radius

@@ -11,7 +11,6 @@ the base frame, joints in the model's order.
 from __future__ import annotations
 
 import os
-import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -301,7 +300,6 @@ def _level(model, foot_ids, q: np.ndarray) -> np.ndarray:
 # STRAIGHT_LEG of the hip height: HyQ, ANYmal, Go1, A1, Solo12, B1, Go2 stand at 0.27-0.54, their straight neutral
 # poses at 0-0.06) and its foot is below its hip (horizontal offset < hip height: 0.2-0.4 for those).
 STRAIGHT_LEG = 0.15
-DEFAULT_FOOT_RADIUS = 0.02  # m, a foot without a collision sphere in the model
 CROUCH = 0.7  # crouched standing: hips at this fraction of the stretched leg above the feet (those robots: 0.6-0.75)
 # Torque limits are implausible above TORQUE_IMPLAUSIBLE m g h per joint; then ASSUMED_TORQUE m g h is used (the
 # effort limits of HyQ, ANYmal, Go1 and A1 are 0.30, 0.56, 0.73-1.09 and 1.01 m g h; solo12's URDF says 189).
@@ -394,43 +392,3 @@ def _assume_torque_limits(robot: Robot) -> None:
         f"limits.torque: the model's effort limits ({was}) are implausible for {robot.mass:.1f} kg on "
         f"{robot.leg_height:.2f} m legs; assumed {robot.tau_limit[0]:.1f} Nm per joint (set limits.torque)"
     )
-
-
-def foot_spheres(robot: Robot, warn: bool = True) -> list[tuple[int, pin.SE3, float]]:
-    """(parent joint, placement in the joint frame, radius) of each foot's contact sphere.
-
-    The sphere of ``robot.collision_model`` on the foot frame's parent joint whose centre is nearest to the
-    foot frame (HyQ: centred on it); a sphere of radius ``DEFAULT_FOOT_RADIUS`` at the frame otherwise.
-    """
-    model = robot.model
-    out, missing = [], []
-    for name, fid in zip(robot.feet, robot.foot_ids, strict=True):
-        frame = model.frames[fid]
-        best = None
-        if robot.collision_model is not None:
-            for obj in robot.collision_model.geometryObjects:
-                if obj.parentJoint != frame.parentJoint or type(obj.geometry).__name__ != "Sphere":
-                    continue
-                r = float(obj.geometry.radius)
-                d = np.linalg.norm(obj.placement.translation - frame.placement.translation)
-                if d <= r + 0.01 and (best is None or d < best[0]):
-                    best = (d, obj.placement, r)
-        if best is None:
-            missing.append(name)
-            best = (0.0, pin.SE3(np.eye(3), frame.placement.translation.copy()), DEFAULT_FOOT_RADIUS)
-        out.append((frame.parentJoint, best[1], best[2]))
-    if missing and warn:
-        warnings.warn(
-            f"no collision sphere at the foot frames {', '.join(missing)} of '{robot.name}'; simulating each as "
-            f"a sphere of radius {DEFAULT_FOOT_RADIUS} m centred on the frame",
-            stacklevel=3,
-        )
-    return out
-
-
-def foot_radius(robot: Robot) -> float:
-    """The largest foot sphere's radius (m): the planner's contact points are the sphere centres, so terrain that a
-    foot in the air must clear is widened by it (:meth:`pdircol.model.terrain.Terrain.inflated`)."""
-    if getattr(robot, "_foot_radius", None) is None:  # once per robot: a walk over its collision geometry
-        robot._foot_radius = max(r for _, _, r in foot_spheres(robot, warn=False))
-    return robot._foot_radius

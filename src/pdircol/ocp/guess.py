@@ -18,8 +18,9 @@ import pinocchio as pin
 
 from ..errors import TaskError
 from ..model.coordinates import from_pinocchio, to_pinocchio
+from ..model.feet import foot_radius
 from ..model.posture import inverse_kinematics, quasi_static_torque
-from ..model.robot import Robot, foot_radius
+from ..model.robot import Robot
 from ..model.terrain import EDGE_MARGIN, FLAT, Terrain
 from .layout import Layout
 

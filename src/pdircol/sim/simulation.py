@@ -87,6 +87,12 @@ def _rot_err_deg(q, q_ref) -> float:
     return float(np.degrees(np.linalg.norm(pin.log3(R_ref.T @ R))))
 
 
+def _fallen(q, terrain: Terrain, z_stand: float) -> bool:
+    """The base below half its standing height over the terrain under it, or tilted more than 45 deg."""
+    under = float(terrain.height(q[0], q[1])) if not terrain.flat else 0.0
+    return q[2] - (under if np.isfinite(under) else 0.0) < 0.5 * z_stand or _tilt_deg(q) > 45.0
+
+
 def _estimate(q, v, noise: float, rng):
     """What a state estimator reports: the base's pose and twist with Gaussian errors (the joints are encoders)."""
     if noise <= 0:
@@ -181,9 +187,7 @@ def simulate(robot: Robot, ref: PlanReference, opts: TrackOptions, progress: boo
             rows["feet"].append(robot.foot_positions(q))
             rows["pc"].append(contact)
             rows["sc"].append(meter.touching.copy())
-            under = float(terrain.height(q[0], q[1])) if not terrain.flat else 0.0
-            if q[2] - (under if np.isfinite(under) else 0.0) < 0.5 * z_stand or _tilt_deg(q) > 45.0:
-                fell = True
+            fell = fell or _fallen(q, terrain, z_stand)
         mujoco.mj_step(model, data)
         if not np.all(np.isfinite(data.qpos)):
             fell = True

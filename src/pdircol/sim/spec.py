@@ -14,7 +14,8 @@ import numpy as np
 import pinocchio as pin
 
 from ..model import meshes
-from ..model.robot import Robot, foot_spheres
+from ..model.feet import foot_spheres
+from ..model.robot import Robot
 from ..model.terrain import FLAT, Terrain
 
 # Contact parameters of the feet and the floor (identical on both, so MuJoCo's mixing rules do not matter).

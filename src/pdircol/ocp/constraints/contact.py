@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...model.feet import foot_radius
 from ...model.friction import smoothed_cone
-from ...model.robot import foot_radius
 from ...model.terrain import slope_frame
 from ..footholds import knot_surfaces, neighbour_heights
 from ..sparse import Group, Order, int_columns
