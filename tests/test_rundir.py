@@ -77,6 +77,32 @@ def test_a_new_plan_clears_what_an_older_one_left(jump_plan, tmp_path):
     assert (d / "trajectory.npz").is_file() and (d / "report.json").is_file()
 
 
+def test_a_save_that_fails_between_its_files_is_detected_not_mixed(jump_plan, tmp_path, monkeypatch):
+    plan, out = jump_plan
+    d = tmp_path / "run"
+    plan.save(d)
+    old_report = (d / rundir.REPORT).read_text()
+    assert rundir.read_plan(d).save_id == rundir.read_report(d)["save_id"]
+
+    def disk_full(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr("pdircol.planner.write_json", disk_full)  # the report of the second save fails
+    with pytest.raises(OSError):
+        plan.save(d)
+    monkeypatch.undo()
+    assert (d / rundir.REPORT).read_text() == old_report  # the old report is intact, the plan is new
+    with pytest.raises(PdircolError, match="from another save than trajectory.npz"):
+        rundir.read_report(d)
+    proc = subprocess.run([sys.executable, "-m", "pdircol.cli", "plot", str(d)], capture_output=True, text=True)
+    assert proc.returncode == 2 and "plan again" in proc.stderr and "Traceback" not in proc.stderr
+    # a track of an older plan is not drawn over a new one
+    log = {"t": np.zeros(2), "q": np.zeros((2, plan.robot.nq)), "plan_save_id": np.array("another")}
+    rundir.write_npz(d / rundir.TRACK_LOG, log)
+    assert rundir.read_track(d, plan.robot.nq, rundir.read_plan(d).save_id) is None
+    assert rundir.read_track(d, plan.robot.nq) is not None
+
+
 def test_commands_say_when_the_plan_is_unfinished(jump_plan, tmp_path):
     _, out = jump_plan
     d = tmp_path / "run"

@@ -28,7 +28,7 @@ from .ocp.defaults import limits_used, resolve
 from .ocp.mesh import Mesh, refine
 from .ocp.task import Task
 from .ocp.transcription import Transcription
-from .rundir import REPORT, clear_derived, plan_file, read_plan, write_json
+from .rundir import REPORT, clear_derived, new_save_id, plan_file, read_plan, write_json
 from .solvers.ipopt import SolveResult, solve
 from .trajectory import Trajectory
 
@@ -92,8 +92,9 @@ class Plan:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         clear_derived(out)  # an older plan's track, plots and video no longer match
-        self.trajectory.save(out, self.dense, robot_spec=self.task.robot, mesh=self.mesh)
-        write_json(out / REPORT, self.report)
+        sid = new_save_id()  # the report and the plan of this save name each other
+        self.trajectory.save(out, self.dense, robot_spec=self.task.robot, mesh=self.mesh, save_id=sid)
+        write_json(out / REPORT, self.report | {"save_id": sid})
         return out
 
 

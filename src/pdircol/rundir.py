@@ -2,14 +2,17 @@
 
 ``DIR/report.json`` (the plan's report), ``DIR/trajectory.npz`` and ``DIR/trajectory.csv`` (the plan),
 ``DIR/track.json`` and ``DIR/track.npz`` (a MuJoCo run of it). Every file is written to a temporary name and
-renamed into place, so a reader never sees half a file. Every reader checks that what it needs is there and
-finite, and a bad file is one line naming it and what is wrong (:class:`~pdircol.errors.PdircolError`, exit 2).
+renamed into place, so a reader never sees half a file. The files of one save share a ``save_id``
+(:func:`new_save_id`): a save that failed between two files leaves a report, a plan or a track of different saves,
+and the readers say so instead of mixing them. Every reader checks that what it needs is there and finite, and a
+bad file is one line naming it and what is wrong (:class:`~pdircol.errors.PdircolError`, exit 2).
 """
 
 from __future__ import annotations
 
 import json
 import os
+import uuid
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,6 +47,7 @@ class PlanFile:
     dense: dict  # DENSE -> arrays
     mesh_dt: tuple[np.ndarray, np.ndarray] | None
     terrain: Terrain = FLAT  # what the plan stands on (files written before it was stored: flat ground)
+    save_id: str | None = None  # the save it belongs to (None in files written before it was stored)
 
     @property
     def directory(self) -> Path:
@@ -54,6 +58,21 @@ class PlanFile:
         from .model.robot import load_robot
 
         return load_robot(self.robot, self.feet, torque_limit=self.tau_limit)
+
+
+def new_save_id() -> str:
+    """A fresh id for the files of one save (plan: trajectory.npz and report.json; track: track.npz and
+    track.json, which also name the plan's)."""
+    return uuid.uuid4().hex
+
+
+def _npz_save_id(path: Path) -> str | None:
+    """The ``save_id`` stored in an npz file, reading only that entry (None when it has none)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return str(z["save_id"]) if "save_id" in z.files else None
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile):
+        return None
 
 
 def plan_file(run_dir) -> Path:
@@ -104,17 +123,21 @@ def read_plan(run_dir) -> PlanFile:
         path=path, robot=str(z["robot"]), feet=[str(f) for f in z["feet"]],
         tau_limit=z["tau_limit"] if "tau_limit" in z else None,
         knots={k: z[k] for k in KNOTS}, dense={k: z[f"{k}_dense"] for k in DENSE}, mesh_dt=mesh, terrain=terrain,
+        save_id=str(z["save_id"]) if "save_id" in z else None,
     )  # fmt: skip
 
 
-def read_track(run_dir, nq: int | None = None) -> dict | None:
-    """``DIR/track.npz`` as a dictionary of arrays, or None when there is none (or it is for another robot)."""
+def read_track(run_dir, nq: int | None = None, plan_save_id: str | None = None) -> dict | None:
+    """``DIR/track.npz`` as a dictionary of arrays, or None when there is none, or it is for another robot, or
+    (given the plan's ``plan_save_id``) it tracked another plan."""
     path = Path(run_dir) / TRACK_LOG
     if not path.is_file():
         return None
     z = _load_npz(path)
     _need(z, ("t", "q"), path)
     if z["q"].ndim != 2 or (nq is not None and z["q"].shape[1] != nq):
+        return None
+    if plan_save_id is not None and "plan_save_id" in z and str(z["plan_save_id"]) != plan_save_id:
         return None
     return z
 
@@ -125,9 +148,15 @@ def read_report(run_dir) -> dict | None:
     if not path.is_file():
         return None
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
+        report = json.loads(path.read_text(encoding="utf-8"))
     except (ValueError, UnicodeDecodeError) as exc:
         raise PdircolError(f"{path}: not valid JSON ({exc}); plan again") from None
+    npz = Path(run_dir) / PLAN
+    sid = report.get("save_id") if isinstance(report, dict) else None
+    if sid is not None and npz.is_file() and _npz_save_id(npz) not in (None, sid):
+        raise PdircolError(f"{path}: from another save than {PLAN} (a save was interrupted between the two); "
+                           "plan again")  # fmt: skip
+    return report
 
 
 def _atomic(path: Path, write) -> None:
@@ -180,10 +209,10 @@ def write_npz(path, arrays: dict) -> None:
     _atomic(path, lambda f: np.savez(f, **arrays))
 
 
-def write_plan(directory, robot, knots: dict, dense: dict, robot_spec: str, mesh=None, terrain: Terrain = FLAT
-               ) -> None:  # fmt: skip
-    """``trajectory.npz`` (knots, dense samples, the robot, and the time-step bounds of ``mesh`` so that a warm
-    start re-solves on the same mesh) and ``trajectory.csv`` (the dense samples as a table)."""
+def write_plan(directory, robot, knots: dict, dense: dict, robot_spec: str, mesh=None, terrain: Terrain = FLAT,
+               save_id: str | None = None) -> None:  # fmt: skip
+    """``trajectory.npz`` (knots, dense samples, the robot, the time-step bounds of ``mesh`` so that a warm
+    start re-solves on the same mesh, and ``save_id``) and ``trajectory.csv`` (the dense samples as a table)."""
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     arrays = {"robot": np.array(robot_spec), "feet": np.array(robot.feet), "tau_limit": robot.tau_limit}
@@ -191,6 +220,8 @@ def write_plan(directory, robot, knots: dict, dense: dict, robot_spec: str, mesh
     if mesh is not None:
         arrays |= {"mesh_dt_lo": mesh.dt_lo, "mesh_dt_hi": mesh.dt_hi}
     arrays["terrain"] = np.array(json.dumps(terrain.as_dict()))  # the keys of the task file's [terrain]
+    if save_id is not None:
+        arrays["save_id"] = np.array(save_id)
     write_npz(d / PLAN, arrays)
     header = (
         ["t"]

@@ -219,10 +219,12 @@ class Trajectory:
         return n
 
     # files ------------------------------------------------------------------------------------------
-    def save(self, directory, dense: dict | None = None, robot_spec: str | None = None, mesh=None) -> dict:
+    def save(self, directory, dense: dict | None = None, robot_spec: str | None = None, mesh=None,
+             save_id: str | None = None) -> dict:  # fmt: skip
         """Write ``trajectory.npz`` and ``trajectory.csv`` into ``directory`` (:func:`pdircol.rundir.write_plan`);
         returns the dense samples."""
         dense = self.sample() if dense is None else dense
         knots = {"t": self.t, "q": self.q, "v": self.v, "tau": self.tau, "contact": self.contact, "phase": self.phase}
-        rundir.write_plan(directory, self.robot, knots, dense, robot_spec or self.robot.name, mesh, self.terrain)
+        rundir.write_plan(directory, self.robot, knots, dense, robot_spec or self.robot.name, mesh, self.terrain,
+                          save_id)
         return dense

@@ -260,5 +260,6 @@ def track_metrics(log: TrackLog, fell: bool) -> dict:
     }
 
 
-def save_log(path, log: TrackLog):
-    rundir.write_npz(path, asdict(log))
+def save_log(path, log: TrackLog, extra: dict | None = None):
+    """``track.npz``: the log's arrays, and ``extra`` (e.g. the ``plan_save_id`` of the plan it tracked)."""
+    rundir.write_npz(path, asdict(log) | {k: np.array(v) for k, v in (extra or {}).items()})

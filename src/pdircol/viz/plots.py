@@ -301,4 +301,4 @@ def write_plots(run_dir) -> list:
     robot = plan.load_robot()
     report = rundir.read_report(d) or {}
     mu = report.get("friction", friction.DEFAULT_FRICTION)  # the default for plans written before it was recorded
-    return plot_plan(plan, robot, mu=mu, track_log=rundir.read_track(d, robot.nq))
+    return plot_plan(plan, robot, mu=mu, track_log=rundir.read_track(d, robot.nq, plan.save_id))

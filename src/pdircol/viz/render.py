@@ -77,7 +77,7 @@ def render_motion(run_dir, fps: int = 30, size: tuple[int, int] = (640, 480), sp
     model.vis.headlight.ambient[:] = 0.45
     model.vis.headlight.diffuse[:] = 0.55
     tracks = [("plan", plan.dense["t"], plan.dense["q"])]
-    log = rundir.read_track(d, robot.nq)
+    log = rundir.read_track(d, robot.nq, plan.save_id)
     if log is not None:
         tracks.append(("MuJoCo tracked", log["t"], log["q"]))
     T = max(trk[1][-1] for trk in tracks)

@@ -217,7 +217,7 @@ def write_viewer(run_dir, fps: float = 50, max_triangles: int = 60000) -> Path:
     q_plan = np.asarray(plan.dense["q"], dtype=float)
     contact = np.asarray(plan.dense["contact"], dtype=bool)
     forces = np.asarray(plan.dense["forces"], dtype=float)
-    log = rundir.read_track(d, model.nq)
+    log = rundir.read_track(d, model.nq, plan.save_id)
     track = None if log is None else (np.asarray(log["t"], dtype=float), np.asarray(log["q"], dtype=float))
     duration = float(max(t_plan[-1], track[0][-1] if track is not None else 0.0))
     n_frames = max(int(np.ceil(duration * fps - 1e-9)) + 1, 2)
