@@ -24,8 +24,12 @@ from .spline import hermite
 ERROR_ORDER = 2.5
 TARGET_RATIO = 0.5
 MAX_PIECES = 4
-# The pieces of a split interval may grow to this factor over their share of the parent's step (else the optimizer
-# may lengthen them again and undo the refinement), and shrink to half of it below the task's minimum step.
+# In the next round every interval may grow to this factor over its step (a split interval's pieces: over their
+# share of the parent's), and the pieces shrink to half of it below the task's minimum step. Without the bound the
+# optimizer (the steps are free, the cost often zero) lengthens intervals that were accurate, or undoes a split:
+# trot_over_beam from another start went 0.028 -> 0.051 -> 0.208 m/s over three rounds and ended inaccurate (with
+# the bound: accurate in 3 rounds). Over the 24 shipped and 26 minimal tasks: mean iterations 149 -> 152 and
+# 89 -> 84, the slowest minimal task 6.4 -> 4.0 s, all accurate either way.
 PIECE_STEP_SLACK = 1.25
 
 
@@ -102,7 +106,7 @@ def refine(mesh: Mesh, lay, y: np.ndarray, F: np.ndarray, ratio: np.ndarray, uni
             dts += [h / c] * c
             if c == 1:
                 lo.append(mesh.dt_lo[m])
-                hi.append(mesh.dt_hi[m])
+                hi.append(min(mesh.dt_hi[m], max(PIECE_STEP_SLACK * h, mesh.dt_lo[m])))
             else:
                 a = min(mesh.dt_lo[m], 0.5 * h / c)
                 lo += [a] * c
