@@ -3,12 +3,15 @@
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from pdircol import rundir
 from pdircol.errors import PdircolError
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_plan_file_round_trip(jump_plan):
@@ -103,14 +106,19 @@ def test_a_save_that_fails_between_its_files_is_detected_not_mixed(jump_plan, tm
     assert rundir.read_track(d, plan.robot.nq) is not None
 
 
-def test_commands_say_when_the_plan_is_unfinished(jump_plan, tmp_path):
+def test_commands_refuse_an_unfinished_plan_unless_forced(jump_plan, tmp_path):
     _, out = jump_plan
     d = tmp_path / "run"
     shutil.copytree(out, d)
+    shutil.rmtree(d / "plots", ignore_errors=True)  # other tests plot the shared plan
     report = rundir.read_report(d) | {"status": "Maximum_Iterations_Exceeded", "converged": False}
     rundir.write_json(d / rundir.REPORT, report)
     proc = subprocess.run([sys.executable, "-m", "pdircol.cli", "plot", str(d)], capture_output=True, text=True)
-    assert proc.returncode == 0 and "this plan is 'Maximum_Iterations_Exceeded'" in proc.stderr
+    assert proc.returncode == 2 and "this plan is 'Maximum_Iterations_Exceeded'" in proc.stderr
+    assert "--force" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1 and not (d / "plots").exists()
+    proc = subprocess.run([sys.executable, "-m", "pdircol.cli", "plot", str(d), "--force"], capture_output=True,
+                          text=True)  # fmt: skip
+    assert proc.returncode == 0 and "using it anyway" in proc.stderr and (d / "plots").is_dir()
 
 
 @pytest.mark.parametrize("cmd, message", [
@@ -124,3 +132,24 @@ def test_unbounded_command_options_exit_2(jump_plan, cmd, message):
     proc = subprocess.run([sys.executable, "-m", "pdircol.cli", cmd[0], str(out), *cmd[1:]], capture_output=True,
                           text=True, timeout=120)  # fmt: skip
     assert proc.returncode == 2 and message in proc.stderr, proc.stderr
+
+
+def test_a_failed_solve_never_replaces_a_converged_plan(jump_plan, tmp_path):
+    plan0, out = jump_plan
+    d = tmp_path / "run"
+    shutil.copytree(out, d)
+    good = rundir.read_plan(d).save_id
+    task = str(ROOT / "tasks" / "jump_forward.toml")
+    cmd = [sys.executable, "-m", "pdircol.cli", "plan", task, "--out", str(d), "--quiet", "--max-iter", "3"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    assert proc.returncode == 1, proc.stderr
+    assert f"the converged, accurate plan in {d} is kept, this one is in {d}.failed" in proc.stderr
+    assert rundir.read_plan(d).save_id == good and rundir.read_report(d)["converged"]
+    failed = rundir.read_report(tmp_path / "run.failed")
+    assert failed["status"] == "Maximum_Iterations_Exceeded" and failed["save_id"] != good
+    proc = subprocess.run(cmd + ["--force"], capture_output=True, text=True)  # the user's choice
+    assert proc.returncode == 1 and rundir.read_report(d)["status"] == "Maximum_Iterations_Exceeded"
+    # into a directory without a converged plan, the failed plan goes where it was asked to go
+    e = tmp_path / "fresh"
+    proc = subprocess.run(cmd[:6] + [str(e)] + cmd[7:], capture_output=True, text=True)
+    assert proc.returncode == 1 and rundir.read_report(e)["status"] == "Maximum_Iterations_Exceeded"

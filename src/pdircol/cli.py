@@ -48,11 +48,14 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument("--max-iter", type=int, help="IPOPT iteration limit (overrides solver.max_iter)")
     pl.add_argument("--ipopt", action="append", default=[], metavar="KEY=VALUE", help="any IPOPT option, repeatable")
     pl.add_argument("--plots", action="store_true", help="also write DIR/plots/*.png (as 'pdircol plot DIR')")
+    pl.add_argument("--force", action="store_true", help="write the plan into --out even if it is not converged "
+                    "and accurate and --out holds one that is (default: beside it, in OUT.failed)")
 
     def run_dir_command(name, **kw):
         """A sub-command working on a plan directory (``DIR`` with ``trajectory.npz``)."""
         c = sub.add_parser(name, **kw)
         c.add_argument("dir", help="a plan directory (with trajectory.npz), e.g. runs/trot")
+        c.add_argument("--force", action="store_true", help="use a plan that is not converged and accurate")
         return c
 
     run_dir_command(
@@ -157,7 +160,7 @@ def _cmd_plan(args) -> int:
     if not args.quiet:
         nodes = f"{task.n_nodes} nodes" if task.n_nodes else "default nodes"
         print(f"pdircol: planning '{task.name}' ({task.n_phases} phases, {nodes}) -> {out}", file=sys.stderr)
-    result = plan(task, out=out, warm_start=args.warm_start, options=opts, progress=not args.quiet)
+    result = plan(task, out=out, warm_start=args.warm_start, options=opts, progress=not args.quiet, force=args.force)
     rep = result.report
     if result.interrupted is not None:
         from .planner import interrupted_dir
@@ -165,6 +168,10 @@ def _cmd_plan(args) -> int:
         print(f"pdircol: interrupted ({rep['interrupted']}) after {rep['iterations']} iterations; {out} is "
               f"untouched, the best iterate is in {interrupted_dir(out)}", file=sys.stderr)  # fmt: skip
         return 128 + int(result.interrupted)
+    if result.saved_to is not None and result.saved_to != out:
+        print(f"pdircol: this plan is '{rep['status']}': the converged, accurate plan in {out} is kept, this one is "
+              f"in {result.saved_to} (--force replaces it)", file=sys.stderr)  # fmt: skip
+        out = result.saved_to
     if args.plots:
         _write_plots(out)
     if args.quiet:  # the notes are worth a line even without progress output
@@ -205,12 +212,15 @@ def summary_line(rep: dict, out) -> str:
     )
 
 
-def _note_unfinished(run_dir) -> None:
-    """One line when the plan a command works on did not converge or is not accurate (it still runs)."""
+def _check_finished(run_dir, force: bool) -> None:
+    """Refuse (exit 2) a plan that did not converge or is not accurate, unless ``force`` (then one line says so)."""
     from .rundir import plan_file, read_report
 
     rep = read_report(plan_file(run_dir).parent) or {}
     if rep and not (rep.get("converged") and rep.get("accurate", True)):
+        if not force:
+            raise PdircolError(f"{run_dir}: this plan is '{rep.get('status')}' (not a converged, accurate plan); "
+                               "plan it again, or add --force to use it anyway")  # fmt: skip
         print(f"pdircol: note: this plan is '{rep.get('status')}' (not a converged, accurate plan); using it anyway",
               file=sys.stderr)  # fmt: skip
 
@@ -291,7 +301,7 @@ def main(argv=None) -> int:
     try:
         if args.command == "plan":
             return _cmd_plan(args)
-        _note_unfinished(args.dir)
+        _check_finished(args.dir, args.force)
         if args.command == "track":
             return _cmd_track(args)
         if args.command == "render":

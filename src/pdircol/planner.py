@@ -21,14 +21,14 @@ from pathlib import Path
 import numpy as np
 
 from .accuracy import IntervalErrors, rollout_errors, terrain_penetration
-from .errors import TaskError
+from .errors import PdircolError, TaskError
 from .model.coordinates import base_rpy, from_pinocchio
 from .model.robot import Robot, load_robot
 from .ocp.defaults import limits_used, resolve
 from .ocp.mesh import Mesh, refine
 from .ocp.task import Task
 from .ocp.transcription import Transcription
-from .rundir import REPORT, clear_derived, new_save_id, plan_file, read_plan, write_json
+from .rundir import PLAN, REPORT, clear_derived, new_save_id, plan_file, read_plan, read_report, write_json
 from .solvers.ipopt import SolveResult, solve
 from .trajectory import Trajectory
 
@@ -59,6 +59,7 @@ class Plan:
     errors: IntervalErrors | None = None  # local error of every interval of the final plan
     rounds: list | None = None  # report.json "refinement"
     dense: dict | None = field(default=None, repr=False)  # the trajectory's 250 Hz samples (Trajectory.sample)
+    saved_to: Path | None = None  # where plan(out=...) wrote it: out, or beside it (interrupted_dir, failed_dir)
 
     @property
     def status(self) -> str:
@@ -293,9 +294,12 @@ def make_report(task: Task, res: SolveResult, traj: Trajectory, checks: dict, ex
 
 
 def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Path | None = None,
-         options: dict | None = None, progress: bool = True, constraints=(), costs=()) -> Plan:  # fmt: skip
+         options: dict | None = None, progress: bool = True, constraints=(), costs=(), force: bool = False
+         ) -> Plan:  # fmt: skip
     """Solve ``task`` to its accuracy tolerance (refining the mesh as needed) and return the :class:`Plan`; with
-    ``out`` also write ``report.json``, ``trajectory.npz`` and ``trajectory.csv`` there.
+    ``out`` also write ``report.json``, ``trajectory.npz`` and ``trajectory.csv`` there. A plan that is not
+    converged and accurate never replaces one that is (unless ``force``): it goes to :func:`failed_dir` beside
+    ``out``; an interrupted solve's best iterate always goes to :func:`interrupted_dir`.
 
     ``warm_start``: a previous :class:`Plan` or the path of its ``trajectory.npz``.
     ``options``: IPOPT options over the task's ``[solver]``. ``progress``: IPOPT's iterations and one line per
@@ -344,8 +348,14 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
     result = Plan(task, robot, tr, res, traj, report, errors, rounds, dense)
     if res.interrupted is not None:
         report["interrupted"] = signal.Signals(res.interrupted).name
-    if out is not None:  # an interrupted solve never replaces what is in out: its best iterate goes beside it
-        result.save(interrupted_dir(out) if res.interrupted is not None else out)
+    if out is not None:
+        if res.interrupted is not None:  # never replaces what is in out: its best iterate goes beside it
+            target = interrupted_dir(out)
+        elif not result.ok and not force and holds_good_plan(out):
+            target = failed_dir(out)
+        else:
+            target = Path(out)
+        result.saved_to = result.save(target)
     return result
 
 
@@ -353,6 +363,24 @@ def interrupted_dir(out) -> Path:
     """Where the best iterate of an interrupted solve is written: ``<out>.interrupted`` beside ``out``."""
     out = Path(out)
     return out.with_name(out.name + ".interrupted")
+
+
+def failed_dir(out) -> Path:
+    """Where a plan that is not converged and accurate goes when ``out`` holds one that is: ``<out>.failed``."""
+    out = Path(out)
+    return out.with_name(out.name + ".failed")
+
+
+def holds_good_plan(out) -> bool:
+    """Whether the directory ``out`` holds a converged, accurate plan (its report and trajectory of one save)."""
+    out = Path(out)
+    if not (out / REPORT).is_file() or not (out / PLAN).is_file():
+        return False
+    try:
+        rep = read_report(out) or {}
+    except PdircolError:  # unreadable, or a report of another save than the trajectory: nothing worth keeping
+        return False
+    return bool(rep.get("converged") and rep.get("accurate", True) and not rep.get("interrupted"))
 
 
 def verify_trajectory(traj: Trajectory, mu: float, dense: dict | None = None,
