@@ -147,3 +147,21 @@ def test_sigint_stops_a_solve_cleanly_and_keeps_the_older_plan(tmp_path):
     assert (out / "report.json").read_text() == '{"status": "an older, good plan"}'
     stopped = json.loads((tmp_path / "run.interrupted" / "report.json").read_text())
     assert stopped["interrupted"] == "SIGINT" and not stopped["converged"]
+
+
+def test_max_time_bounds_the_whole_plan(tmp_path):
+    import time
+
+    from pdircol.errors import TaskError
+    from pdircol.ocp.task import load_task, parse_task
+
+    task = load_task(ROOT / "tasks" / "jump_forward_05.toml")  # ~500 iterations, ~10 s
+    t0 = time.perf_counter()
+    p = plan(task, out=tmp_path / "run", progress=False, max_time=1.0)
+    assert time.perf_counter() - t0 < 4.0  # the limit, the build and the checks
+    assert p.status == "Maximum_WallTime_Exceeded" and not p.ok
+    assert (tmp_path / "run" / "trajectory.npz").is_file()  # the best iterate is still written
+    doc = {"robot": {"model": "hyq", "feet": ["lf_foot", "rf_foot", "lh_foot", "rh_foot"]},
+           "phases": {"contacts": ["1111"]}, "goal": {}, "solver": {"max_time": 0}}
+    with pytest.raises(TaskError, match="solver.max_time"):
+        parse_task(doc)

@@ -46,6 +46,8 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument("--quiet", "-q", action="store_true", help="no per-iteration solver output")
     pl.add_argument("--tol", type=float, help="IPOPT tolerance (overrides solver.tol)")
     pl.add_argument("--max-iter", type=int, help="IPOPT iteration limit (overrides solver.max_iter)")
+    pl.add_argument("--max-time", type=float, metavar="S", help="wall-clock limit in seconds, all refinement rounds "
+                    "together (overrides solver.max_time; default 600)")
     pl.add_argument("--ipopt", action="append", default=[], metavar="KEY=VALUE", help="any IPOPT option, repeatable")
     pl.add_argument("--plots", action="store_true", help="also write DIR/plots/*.png (as 'pdircol plot DIR')")
     pl.add_argument("--force", action="store_true", help="write the plan into --out even if it is not converged "
@@ -151,6 +153,8 @@ def _cmd_plan(args) -> int:
         if args.max_iter < 0:
             raise _input_error("--max-iter", f"must be >= 0, got {args.max_iter}")
         opts["max_iter"] = args.max_iter
+    if args.max_time is not None and not (math.isfinite(args.max_time) and args.max_time > 0):
+        raise _input_error("--max-time", f"must be a positive number of seconds, got {args.max_time}")
     _check_writable(out)
     for kv in args.ipopt:
         if "=" not in kv:
@@ -160,7 +164,8 @@ def _cmd_plan(args) -> int:
     if not args.quiet:
         nodes = f"{task.n_nodes} nodes" if task.n_nodes else "default nodes"
         print(f"pdircol: planning '{task.name}' ({task.n_phases} phases, {nodes}) -> {out}", file=sys.stderr)
-    result = plan(task, out=out, warm_start=args.warm_start, options=opts, progress=not args.quiet, force=args.force)
+    result = plan(task, out=out, warm_start=args.warm_start, options=opts, progress=not args.quiet, force=args.force,
+                  max_time=args.max_time)  # fmt: skip
     rep = result.report
     if result.interrupted is not None:
         from .planner import interrupted_dir

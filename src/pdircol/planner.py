@@ -40,6 +40,9 @@ WARM_START_OPTIONS = {"mu_init": 1e-8, "bound_push": 1e-9, "bound_frac": 1e-9, "
 # take full steps away from the bounds again. Measured over the 24 minimal tasks and the 17 shipped ones (total
 # solve time of all rounds): mean 2.45 s, worst 9.4 s; with the options above mean 2.92 s, worst 9.9 s; with
 # IPOPT's defaults (bound push 1e-2) the plan drifts from the previous round and needs more rounds.
+# Wall-clock limit of a plan, all refinement rounds together ([solver] max_time, --max-time): the slowest shipped task
+# takes 40 s, the paper's trot took 535 s with SNOPT; an unreachable goal fails on the iteration limit in ~20 s.
+DEFAULT_MAX_TIME_S = 600.0
 REFINE_START_OPTIONS = {"mu_init": 1e-4, "bound_push": 1e-4, "bound_frac": 1e-4, "bound_mult_init_method": "mu-based"}
 INACCURATE = "inaccurate"
 
@@ -212,14 +215,21 @@ def _round_line(rec) -> str:
 
 def solve_accurately(task: Task, robot: Robot, tr: Transcription, y0, options: dict, first_options: dict,
                      progress: bool = True, build_start: float | None = None,
-                     multipliers: dict | None = None):  # fmt: skip
-    """Solve, measure every interval's error, refine and re-solve (warm) until accurate or out of rounds.
+                     multipliers: dict | None = None, deadline: float = math.inf):  # fmt: skip
+    """Solve, measure every interval's error, refine and re-solve (warm) until accurate, out of rounds or past the
+    ``deadline`` (a ``time.perf_counter()`` value: each solve gets IPOPT's ``max_wall_time`` up to it).
 
     Returns ``(transcription, result, errors, rounds)`` of the plan to keep: the last round, or the round before it
     when a refinement round did not converge (its record says so). ``result`` carries the totals of all rounds.
     """
     tol = task.accuracy
-    res = solve(tr, y0=y0, options=first_options, progress=progress, build_start=build_start, multipliers=multipliers)
+
+    def until_deadline(opts):
+        left = deadline - time.perf_counter()
+        return opts | {"max_wall_time": max(left, 1e-3)} if math.isfinite(left) else opts
+
+    res = solve(tr, y0=y0, options=until_deadline(first_options), progress=progress, build_start=build_start,
+                multipliers=multipliers)  # fmt: skip
     rounds, spent = [], []  # spent: the SolveResult of every round, kept or not
     split = 0
     while True:
@@ -232,12 +242,17 @@ def solve_accurately(task: Task, robot: Robot, tr: Transcription, y0, options: d
             print(_round_line(rounds[-1]), file=sys.stderr, flush=True)
         if not res.converged or ratio.max(initial=0.0) <= 1.0 or len(rounds) > tol.max_rounds:
             break
+        if time.perf_counter() >= deadline:
+            if progress:
+                print("pdircol: out of time (solver.max_time, --max-time): no more refinement rounds", file=sys.stderr,
+                      flush=True)  # fmt: skip
+            break
         t_build = time.perf_counter()
         mesh, y_next = refine(tr.mesh, tr.layout, res.y, tr.state_rates(res.y), ratio, task.uniform_dt)
         split = int(np.sum(ratio > 1.0))
         tr_next = tr.with_mesh(mesh)
-        res_next = solve(tr_next, y0=y_next, options=REFINE_START_OPTIONS | options, progress=progress,
-                         build_start=t_build)  # fmt: skip
+        res_next = solve(tr_next, y0=y_next, options=until_deadline(REFINE_START_OPTIONS | options),
+                         progress=progress, build_start=t_build)  # fmt: skip
         if res_next.interrupted is not None:
             spent.append(res_next)
             res = dataclasses.replace(res, interrupted=res_next.interrupted)
@@ -294,18 +309,21 @@ def make_report(task: Task, res: SolveResult, traj: Trajectory, checks: dict, ex
 
 
 def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Path | None = None,
-         options: dict | None = None, progress: bool = True, constraints=(), costs=(), force: bool = False
-         ) -> Plan:  # fmt: skip
+         options: dict | None = None, progress: bool = True, constraints=(), costs=(), force: bool = False,
+         max_time: float | None = None) -> Plan:  # fmt: skip
     """Solve ``task`` to its accuracy tolerance (refining the mesh as needed) and return the :class:`Plan`; with
     ``out`` also write ``report.json``, ``trajectory.npz`` and ``trajectory.csv`` there. A plan that is not
     converged and accurate never replaces one that is (unless ``force``): it goes to :func:`failed_dir` beside
     ``out``; an interrupted solve's best iterate always goes to :func:`interrupted_dir`.
 
     ``warm_start``: a previous :class:`Plan` or the path of its ``trajectory.npz``.
-    ``options``: IPOPT options over the task's ``[solver]``. ``progress``: IPOPT's iterations and one line per
-    refinement round on stderr. ``constraints`` / ``costs``: a user's constraint sets and cost terms
-    (:mod:`pdircol.ocp.custom`, or subclasses of :class:`~pdircol.ocp.constraints.ConstraintSet` and
-    :class:`~pdircol.ocp.costs.CostTerm`), added to the task's on every mesh.
+    ``options``: IPOPT options over the task's ``[solver]``. ``max_time``: seconds for all rounds together (default
+    the task's ``solver.max_time``, else :data:`DEFAULT_MAX_TIME_S`); past it the solve stops with IPOPT's
+    ``Maximum_WallTime_Exceeded`` or, between rounds, the plan stays as refined so far.
+    ``progress``: IPOPT's iterations and one line per refinement round on stderr. ``constraints`` / ``costs``: a
+    user's constraint sets and cost terms (:mod:`pdircol.ocp.custom`, or subclasses of
+    :class:`~pdircol.ocp.constraints.ConstraintSet` and :class:`~pdircol.ocp.costs.CostTerm`), added to the task's
+    on every mesh.
     """
     start = warm_start
     if start is None and task.guess.get("trajectory"):  # the task file's [guess] trajectory
@@ -327,8 +345,9 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
     # a Plan of the same problem size on the same mesh: its IPOPT multipliers too (the re-plan case)
     same = isinstance(start, Plan) and mesh is start.mesh and start.solve.n_constraints == tr.constraint_structure().m
     mult = start.solve.multipliers if same else None
+    limit = max_time if max_time is not None else float(task.solver.get("max_time", DEFAULT_MAX_TIME_S))
     tr, res, errors, rounds = solve_accurately(task, robot, tr, y0, opts, first, progress, build_start=t0,
-                                               multipliers=mult)  # fmt: skip
+                                               multipliers=mult, deadline=t0 + limit)  # fmt: skip
     traj = Trajectory.from_solution(tr, res.y)
     dense = traj.sample()
     checks = verify_trajectory(traj, task.friction, dense, errors)

@@ -250,7 +250,7 @@ def _parse_cost(cost: dict) -> dict:
 
 
 def _parse_solver(solver: dict) -> dict:
-    check_keys(solver, ("tol", "max_iter", "hessian_approximation", "ipopt"), "solver")
+    check_keys(solver, ("tol", "max_iter", "max_time", "hessian_approximation", "ipopt"), "solver")
     if "hessian_approximation" in solver and solver["hessian_approximation"] not in ("limited-memory",):
         raise TaskError(
             "solver.hessian_approximation",
@@ -260,6 +260,10 @@ def _parse_solver(solver: dict) -> dict:
         raise TaskError("solver.max_iter", "must be a positive integer")
     if "tol" in solver:
         num(solver["tol"], "solver.tol", True)
+    if "max_time" in solver:
+        t = num(solver["max_time"], "solver.max_time", True)
+        if not (math.isfinite(t) and t > 0):
+            raise TaskError("solver.max_time", f"must be a positive number of seconds, got {t}")
     if "ipopt" in solver and not isinstance(solver["ipopt"], dict):
         raise TaskError("solver.ipopt", "must be a table of IPOPT options")
     return dict(solver)
