@@ -153,3 +153,34 @@ def test_a_failed_solve_never_replaces_a_converged_plan(jump_plan, tmp_path):
     e = tmp_path / "fresh"
     proc = subprocess.run(cmd[:6] + [str(e)] + cmd[7:], capture_output=True, text=True)
     assert proc.returncode == 1 and rundir.read_report(e)["status"] == "Maximum_Iterations_Exceeded"
+
+
+def test_two_plans_saved_into_one_directory_at_once_are_not_mixed(tmp_path):
+    import threading
+    import time
+
+    from pdircol.ocp.task import parse_task
+    from pdircol.planner import plan
+
+    d = tmp_path / "run"
+    task = parse_task({"robot": {"model": "hyq", "feet": ["lf_foot", "rf_foot", "lh_foot", "rh_foot"]},
+                       "phases": {"contacts": ["1111"]}, "goal": {"z": [0.5, 0.6]}})  # fmt: skip
+    released = []
+
+    def hold():
+        with rundir.locked(d):
+            time.sleep(1.5)
+            released.append(time.time())
+
+    holder = threading.Thread(target=hold)
+    holder.start()
+    time.sleep(0.2)
+    plan(task, out=d, progress=False)  # solves while the lock is held, then waits for it to save
+    holder.join()
+    assert (d / rundir.PLAN).stat().st_mtime >= released[0] - 1e-3
+    # two processes planning into one directory: both finish, the directory holds one save
+    cmd = [sys.executable, "-m", "pdircol.cli", "plan", str(ROOT / "tasks" / "jump_forward.toml"), "--out", str(d),
+           "--quiet"]  # fmt: skip
+    procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE) for _ in range(2)]
+    assert [p.wait(timeout=120) for p in procs] == [0, 0]
+    assert rundir.read_plan(d).save_id == rundir.read_report(d)["save_id"]

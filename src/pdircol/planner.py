@@ -28,7 +28,7 @@ from .ocp.defaults import limits_used, resolve
 from .ocp.mesh import Mesh, refine
 from .ocp.task import Task
 from .ocp.transcription import Transcription
-from .rundir import PLAN, REPORT, clear_derived, new_save_id, plan_file, read_plan, read_report, write_json
+from .rundir import PLAN, REPORT, clear_derived, locked, new_save_id, plan_file, read_plan, read_report, write_json
 from .solvers.ipopt import SolveResult, solve
 from .trajectory import Trajectory
 
@@ -368,13 +368,14 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
     if res.interrupted is not None:
         report["interrupted"] = signal.Signals(res.interrupted).name
     if out is not None:
-        if res.interrupted is not None:  # never replaces what is in out: its best iterate goes beside it
-            target = interrupted_dir(out)
-        elif not result.ok and not force and holds_good_plan(out):
-            target = failed_dir(out)
-        else:
-            target = Path(out)
-        result.saved_to = result.save(target)
+        with locked(out):  # another plan saved into out at the same time waits (the check and the write are one)
+            if res.interrupted is not None:  # never replaces what is in out: its best iterate goes beside it
+                target = interrupted_dir(out)
+            elif not result.ok and not force and holds_good_plan(out):
+                target = failed_dir(out)
+            else:
+                target = Path(out)
+            result.saved_to = result.save(target)
     return result
 
 

@@ -10,6 +10,8 @@ bad file is one line naming it and what is wrong (:class:`~pdircol.errors.Pdirco
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
 import uuid
@@ -170,6 +172,21 @@ def _atomic(path: Path, write) -> None:
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+@contextlib.contextmanager
+def locked(directory):
+    """Hold an exclusive lock on the run directory ``directory`` (and its ``.failed`` / ``.interrupted``
+    siblings) while a save decides where to write and writes: two plans saved into one directory at once are
+    written one after the other, never mixed. The lock file ``.<name>.lock`` lives beside the directory."""
+    d = Path(directory)
+    d.parent.mkdir(parents=True, exist_ok=True)
+    with open(d.parent / f".{d.name}.lock", "a+b") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
 
 
 def clear_derived(directory) -> list[str]:
