@@ -177,3 +177,37 @@ def test_start_pose_moves_the_robot_and_stands_it_on_the_surface_under_it():
     np.testing.assert_allclose(feet[:, 2], 0.1, atol=1e-9)
     with pytest.raises(TaskError, match="start.yaw_deg"):
         parse_task({**doc, "start": {"yaw_deg": "north"}})
+
+
+def test_friction_per_surface_reaches_the_cones_the_checks_and_the_simulator():
+    import mujoco
+
+    from pdircol.model.friction import smoothed_cone
+    from pdircol.ocp.footholds import stance_friction
+    from pdircol.sim.mujoco_model import build_sim_model
+
+    doc = _doc(boxes=[{"x": [0.55, 1.5], "y": [-1.0, 1.0], "height": 0.05, "friction": 0.2}], friction=0.6)
+    task = parse_task(doc)
+    t = task.terrain
+    assert t.friction_of(0, 0.4) == 0.2 and t.friction_of(-1, 0.4) == 0.6 and t.min_friction(0.4) == 0.2
+    assert Terrain.from_dict(t.as_dict()) == t
+    robot, tr = build(task)
+    lay, fp = tr.layout, tr.task.footholds
+    mu = stance_friction(lay, tr.task)
+    for p, mask in enumerate(lay.contacts):  # each stance foot's coefficient is that of its assigned surface
+        expect = [0.2 if fp[max((r for r in fp if r[0] == j and r[1] <= p), key=lambda r: r[1])].surface == 0
+                  else 0.6 for j in np.flatnonzero(mask)]  # fmt: skip
+        np.testing.assert_array_equal(mu[p], expect)
+    assert 0.2 in np.concatenate(mu) and 0.6 in np.concatenate(mu)  # the landing feet stand on the box
+    ev = tr.evaluator.evaluate(tr.initial_guess(), False)
+    rows = dict((name, g) for name, g, *_ in tr.constraint_blocks(tr.initial_guess(), False))
+    p = len(lay.contacts) - 1
+    f = ev.lamK[p].reshape(len(ev.lamK[p]), -1, 3)
+    np.testing.assert_allclose(rows["friction_knot"], smoothed_cone(f[-1], mu[p])[0])  # the last knot's block
+    sim = build_sim_model(robot, terrain=t)  # the box's top with its own coefficient, the ground with the terrain's
+    box = sim.model.geom("terrain_box_0")
+    assert box.friction[0] == pytest.approx(0.2) and box.priority[0] == 1
+    assert sim.model.geom("floor").friction[0] == pytest.approx(0.6)
+    with pytest.raises(TaskError, match=re.escape("terrain.boxes[0].friction")):
+        parse_task(_doc(boxes=[{"x": [0.55, 1.5], "y": [-1, 1], "height": 0.05, "friction": -1}]))
+    assert mujoco  # the simulator is importable here

@@ -101,7 +101,8 @@ def _parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     tr.add_argument("--mass-scale", type=float, default=1.0, help="scale every mass and inertia in the simulator")
-    tr.add_argument("--friction", type=float, default=None, help="simulator friction coefficient (default 1.0)")
+    tr.add_argument("--friction", type=float, default=None, help="simulator friction coefficient of the feet and "
+                    "of the surfaces without one of their own in the task (default 1.0)")
     tr.add_argument("--push", metavar="F:AXIS:MS", help="push the base with F newtons along x|y|z for MS ms, "
                     "starting at the middle of the motion, e.g. 60:x:40")  # fmt: skip
     tr.add_argument("--noise", type=float, default=0.0, metavar="SIGMA",

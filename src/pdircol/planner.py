@@ -358,7 +358,8 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
     if not task.terrain.flat:
         extra["terrain"] = task.terrain.as_dict()
         extra["footholds"] = [{"foot": robot.feet[j], "first_phase": p0, "surface": r.surface, "x": list(r.x),
-                               "y": list(r.y), "height": r.height, "slope": r.slope, "x_ref": r.x_ref}
+                               "y": list(r.y), "height": r.height, "slope": r.slope, "x_ref": r.x_ref,
+                               "friction": task.terrain.friction_of(r.surface, task.friction)}
                               for (j, p0), r in sorted(task.footholds.items())]
     report = make_report(task, res, traj, checks, extra)
     report["accurate"] = accurate if res.converged else False

@@ -18,9 +18,10 @@ def min_normal_force(mu: float) -> float:
     return CONE_EPS / mu
 
 
-def smoothed_cone(f: np.ndarray, mu: float) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. 25, smoothed, for forces ``f (..., 3)``: the constraint values ``(...)`` (<= 0 inside) and their
-    gradients with respect to each force ``(..., 3)``."""
+def smoothed_cone(f: np.ndarray, mu) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. 25, smoothed, for forces ``f (..., 3)`` and coefficients ``mu`` (a number, or one per force: shape
+    ``f.shape[:-1]`` or broadcastable to it): the constraint values ``(...)`` (<= 0 inside) and their gradients
+    with respect to each force ``(..., 3)``."""
     nrm = np.sqrt(f[..., 0] ** 2 + f[..., 1] ** 2 + CONE_EPS**2)
     grad = np.empty_like(f)
     grad[..., 0] = f[..., 0] / nrm
@@ -29,7 +30,7 @@ def smoothed_cone(f: np.ndarray, mu: float) -> tuple[np.ndarray, np.ndarray]:
     return nrm - mu * f[..., 2], grad
 
 
-def margin(f: np.ndarray, mu: float) -> np.ndarray:
+def margin(f: np.ndarray, mu) -> np.ndarray:
     """``mu fz - |f_xy|`` (N), >= 0 inside the (exact) cone."""
     return mu * f[..., 2] - np.hypot(f[..., 0], f[..., 1])
 

@@ -31,12 +31,14 @@ SMOOTH_SHIFT = 10 * SMOOTH_WIDTH  # m, how far the smoothed box reaches beyond t
 @dataclass(frozen=True)
 class Box:
     """An axis-aligned block on the ground: ``x = [lo, hi]``, ``y = [lo, hi]`` (m), top at ``height`` (m) at ``x[0]``
-    rising by ``rise`` (m) to ``x[1]`` (a ramp; 0 for a box)."""
+    rising by ``rise`` (m) to ``x[1]`` (a ramp; 0 for a box); ``friction``: its top's coefficient (None: the
+    terrain's)."""
 
     x: tuple[float, float]
     y: tuple[float, float]
     height: float
     rise: float = 0.0
+    friction: float | None = None
 
     @property
     def slope(self) -> float:
@@ -97,9 +99,32 @@ class Region:
 
 @dataclass(frozen=True)
 class Terrain:
+    """``friction``: the coefficient of the ground and of every box without its own (None: the task's
+    ``limits.friction``)."""
+
     ground: bool = True
     boxes: tuple[Box, ...] = field(default_factory=tuple)
     gaps: tuple[Gap, ...] = field(default_factory=tuple)
+    friction: float | None = None
+
+    # friction -------------------------------------------------------------------------------------
+    def friction_of(self, surface: int | None, default: float) -> float:
+        """The friction coefficient of ``surface`` (a box's index, -1 the ground): the box's own, else the
+        terrain's, else ``default`` (the task's ``limits.friction``)."""
+        own = self.boxes[surface].friction if surface is not None and surface >= 0 else None
+        return own if own is not None else self.friction if self.friction is not None else default
+
+    def min_friction(self, default: float) -> float:
+        """The smallest coefficient of any surface (what a bound on every contact must respect)."""
+        return min([self.friction_of(-1, default)] + [self.friction_of(i, default) for i in range(len(self.boxes))])
+
+    def friction_at(self, px, py, default: float) -> np.ndarray:
+        """The friction coefficient of the surface under each point (``default`` where there is none)."""
+        px, py = np.broadcast_arrays(np.asarray(px, dtype=float), np.asarray(py, dtype=float))
+        out = np.empty(px.shape)
+        for idx in np.ndindex(px.shape):
+            out[idx] = self.friction_of(self.surface(float(px[idx]), float(py[idx])), default)
+        return out
 
     @property
     def flat(self) -> bool:
@@ -233,25 +258,34 @@ class Terrain:
         for b in self.boxes:
             x = (b.x[0] - radius, b.x[1] + radius)
             boxes.append(Box(x, (b.y[0] - radius, b.y[1] + radius), float(b.top(x[0])) if b.rise else b.height,
-                             b.slope * (x[1] - x[0]) if b.rise else 0.0))  # fmt: skip
-        return Terrain(self.ground, tuple(boxes), self.gaps)
+                             b.slope * (x[1] - x[0]) if b.rise else 0.0, b.friction))  # fmt: skip
+        return Terrain(self.ground, tuple(boxes), self.gaps, self.friction)
 
     # files ----------------------------------------------------------------------------------------
     def as_dict(self) -> dict:
-        """The resolved description, with the keys of the task file's ``[terrain]`` table."""
-        return {"ground": self.ground,
-                "boxes": [{"x": list(b.x), "y": list(b.y), "height": b.height} for b in self.boxes if not b.rise],
-                "ramps": [{"x": list(b.x), "y": list(b.y), "z": [b.height, b.height + b.rise]} for b in self.boxes
-                          if b.rise],
-                "gaps": [{"x": list(g.x), "y": list(g.y)} for g in self.gaps]}  # fmt: skip
+        """The resolved description, with the keys of the task file's ``[terrain]`` table (``friction`` only where
+        given)."""
+        def mu(b):
+            return {} if b.friction is None else {"friction": b.friction}
+
+        out = {"ground": self.ground,
+               "boxes": [{"x": list(b.x), "y": list(b.y), "height": b.height} | mu(b) for b in self.boxes
+                         if not b.rise],
+               "ramps": [{"x": list(b.x), "y": list(b.y), "z": [b.height, b.height + b.rise]} | mu(b)
+                         for b in self.boxes if b.rise],
+               "gaps": [{"x": list(g.x), "y": list(g.y)} for g in self.gaps]}  # fmt: skip
+        return out | mu(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> Terrain:
-        boxes = [Box(tuple(b["x"]), tuple(b["y"]), float(b["height"])) for b in d.get("boxes", [])]
-        boxes += [Box(tuple(r["x"]), tuple(r["y"]), float(r["z"][0]), float(r["z"][1] - r["z"][0]))
+        def mu(e):
+            return None if e.get("friction") is None else float(e["friction"])
+
+        boxes = [Box(tuple(b["x"]), tuple(b["y"]), float(b["height"]), 0.0, mu(b)) for b in d.get("boxes", [])]
+        boxes += [Box(tuple(r["x"]), tuple(r["y"]), float(r["z"][0]), float(r["z"][1] - r["z"][0]), mu(r))
                   for r in d.get("ramps", [])]  # fmt: skip
         return cls(bool(d.get("ground", True)), tuple(boxes),
-                   tuple(Gap(tuple(g["x"]), tuple(g["y"])) for g in d.get("gaps", [])))  # fmt: skip
+                   tuple(Gap(tuple(g["x"]), tuple(g["y"])) for g in d.get("gaps", [])), mu(d))  # fmt: skip
 
 
 FLAT = Terrain()

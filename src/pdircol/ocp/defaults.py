@@ -67,7 +67,7 @@ def derived_values(robot: Robot, contacts, mu: float = DEFAULT_FRICTION) -> dict
 def resolve(task: Task, robot: Robot) -> Task:
     """The task with every option it leaves open set from :func:`derived_values`, and checked for feasibility
     (:class:`~pdircol.errors.TaskError` naming the field)."""
-    values = derived_values(robot, task.contacts, task.friction)
+    values = derived_values(robot, task.contacts, task.terrain.min_friction(task.friction))
     filled = {k: v for k, v in values.items() if getattr(task, k) is None}
     out = dataclasses.replace(task, **filled, derived=tuple(sorted(filled)))
     # a derived minimum duration yields to the task's own mesh (nodes and steps given): at most 90 % of the

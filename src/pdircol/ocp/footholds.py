@@ -113,6 +113,20 @@ def knot_surfaces(layout: Layout, footholds: dict):
     return offset, slope
 
 
+def stance_friction(layout: Layout, task) -> list[np.ndarray]:
+    """Per phase: the friction coefficient ``(nst,)`` of the surface under each stance foot (its assigned surface on
+    terrain, the ground's on flat ground; :meth:`pdircol.model.terrain.Terrain.friction_of`)."""
+    out = []
+    for p, mask in enumerate(layout.contacts):
+        feet = np.flatnonzero(mask)
+        if task.footholds is None:
+            out.append(np.full(len(feet), task.terrain.friction_of(-1, task.friction)))
+            continue
+        runs = [max((r for r in task.footholds if r[0] == j and r[1] <= p), key=lambda r: r[1]) for j in feet]
+        out.append(np.array([task.terrain.friction_of(task.footholds[r].surface, task.friction) for r in runs]))
+    return out
+
+
 def neighbour_heights(layout: Layout, footholds: dict | None, p: int, j: int) -> float:
     """The higher of the surfaces foot ``j`` leaves before and lands on after swing phase ``p`` (0 on flat)."""
     if footholds is None:

@@ -320,10 +320,11 @@ def check_feasibility(task: Task):
             )
         if phi < dmin * n:
             raise TaskError("limits.phase_duration", f"phase {i} cannot be shorter than {dmin * n:.3f} s")
-    fmin = LIFTOFF_MARGIN * min_normal_force(task.friction)
+    mu = task.terrain.min_friction(task.friction)  # the slipperiest surface
+    fmin = LIFTOFF_MARGIN * min_normal_force(mu)
     if task.liftoff_force < fmin:
         raise TaskError("limits.liftoff_force", f"must be >= {fmin:.4f} N: the smoothed friction cone needs "
-                        f"f_z >= {min_normal_force(task.friction):.4f} N at mu = {task.friction}")  # fmt: skip
+                        f"f_z >= {min_normal_force(mu):.4f} N at mu = {mu}")  # fmt: skip
 
 
 def load_task(path: str | Path) -> Task:

@@ -18,36 +18,48 @@ def _entries(table: dict, key: str) -> list:
     return value
 
 
+def _friction(e: dict, f: str) -> float | None:
+    if "friction" not in e:
+        return None
+    mu = num(e["friction"], f"{f}.friction", True)
+    if not math.isfinite(mu):
+        raise TaskError(f"{f}.friction", "must be a finite positive number, e.g. 0.4")
+    return mu
+
+
 def parse_terrain(table: dict) -> Terrain:
     """``[terrain]``: ``ground`` (bool), ``boxes`` (``x``, ``y``, ``height``), ``ramps`` (``x``, ``y``, ``z``: the
-    top's height at both ends of ``x``) and ``gaps`` (``x``, ``y``)."""
+    top's height at both ends of ``x``), ``gaps`` (``x``, ``y``) and ``friction``, for the whole terrain and per box
+    or ramp (the task's ``limits.friction`` where none is given)."""
     if not table:
         return FLAT
-    check_keys(table, ("ground", "boxes", "ramps", "gaps"), "terrain")
+    check_keys(table, ("ground", "boxes", "ramps", "gaps", "friction"), "terrain")
     ground = table.get("ground", True)
     if not isinstance(ground, bool):
         raise TaskError("terrain.ground", "must be true or false")
     boxes = []
     for i, e in enumerate(_entries(table, "boxes")):
         f = f"terrain.boxes[{i}]"
-        check_keys(e, ("x", "y", "height"), f)
+        check_keys(e, ("x", "y", "height", "friction"), f)
         if "height" not in e:
             raise TaskError(f"{f}.height", "give the height of the box's top (m)")
         height = num(e["height"], f"{f}.height", True)
         if not math.isfinite(height):
             raise TaskError(f"{f}.height", "must be finite")
-        boxes.append(Box(bounds(e.get("x"), f"{f}.x", True), bounds(e.get("y"), f"{f}.y", True), height))
+        boxes.append(Box(bounds(e.get("x"), f"{f}.x", True), bounds(e.get("y"), f"{f}.y", True), height, 0.0,
+                         _friction(e, f)))  # fmt: skip
     names = [f"boxes[{i}]" for i in range(len(boxes))]
     for i, e in enumerate(_entries(table, "ramps")):
         f = f"terrain.ramps[{i}]"
-        check_keys(e, ("x", "y", "z"), f)
+        check_keys(e, ("x", "y", "z", "friction"), f)
         z = e.get("z")
         if not isinstance(z, list) or len(z) != 2:
             raise TaskError(f"{f}.z", "give the heights of the top at both ends of x, e.g. z = [0.0, 0.18] (m)")
         z0, z1 = num(z[0], f"{f}.z"), num(z[1], f"{f}.z")
         if min(z0, z1) < 0 or max(z0, z1) <= 0 or not (math.isfinite(z0) and math.isfinite(z1)):
             raise TaskError(f"{f}.z", "heights must be finite, >= 0 and not both 0")
-        boxes.append(Box(bounds(e.get("x"), f"{f}.x", True), bounds(e.get("y"), f"{f}.y", True), z0, z1 - z0))
+        boxes.append(Box(bounds(e.get("x"), f"{f}.x", True), bounds(e.get("y"), f"{f}.y", True), z0, z1 - z0,
+                         _friction(e, f)))  # fmt: skip
         names.append(f"ramps[{i}]")
     for i, a in enumerate(boxes):
         for j, b in enumerate(boxes[:i]):
@@ -60,4 +72,4 @@ def parse_terrain(table: dict) -> Terrain:
         f = f"terrain.gaps[{i}]"
         check_keys(e, ("x", "y"), f)
         gaps.append(Gap(bounds(e.get("x"), f"{f}.x", False), bounds(e.get("y", [-INF, INF]), f"{f}.y", False)))
-    return Terrain(ground, tuple(boxes), tuple(gaps))
+    return Terrain(ground, tuple(boxes), tuple(gaps), _friction(table, "terrain"))

@@ -42,7 +42,8 @@ from ..model.terrain import FLAT, Terrain
 from .spec import build_spec
 
 # The simulated feet/floor friction coefficient (a property of the simulated world, not the planner's cone mu): a
-# rubber foot on a floor. `pdircol track --friction` changes it.
+# rubber foot on a floor. `pdircol track --friction` changes it. A terrain surface with a friction of its own in the
+# task keeps that one (pdircol.sim.spec).
 SIM_FRICTION = 1.0
 
 

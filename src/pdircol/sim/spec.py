@@ -4,6 +4,7 @@ with Pinocchio's inertias, torque actuators, the foot contact spheres, the floor
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import warnings
@@ -217,7 +218,8 @@ def _add_actuators(spec, robot: Robot) -> None:
 
 
 def _add_floor(spec, floor_z: float, contact: dict, terrain: Terrain = FLAT) -> None:
-    """The ground at ``floor_z`` with the feet's contact parameters, and the looks (checker, sky, sun).
+    """The ground at ``floor_z`` with the feet's contact parameters (a surface with a friction of its own in the
+    task, or the terrain's ``friction``, uses that), and the looks (checker, sky, sun).
 
     Flat ground is a plane; with gaps it is tiles of thin boxes around them; ``terrain.boxes`` are boxes on it (a
     box of height ``H`` puts the foot frames at ``H``, as the planner has it: its top at ``floor_z + H``).
@@ -232,30 +234,39 @@ def _add_floor(spec, floor_z: float, contact: dict, terrain: Terrain = FLAT) -> 
     grid.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "floor_grid"
     spec.worldbody.add_light(name="sun", pos=[0, 0, 5], dir=[0.3, 0.3, -1], diffuse=[0.6, 0.6, 0.6],
                              type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, castshadow=False)  # fmt: skip
-    world = dict(contype=0, conaffinity=1, margin=_FLOOR_MARGIN, **contact)
+    base = dict(contype=0, conaffinity=1, margin=_FLOOR_MARGIN, **contact)
+
+    def world(surface):
+        """The geom parameters of a surface: the feet's, or its own friction where the task gives one (priority 1:
+        MuJoCo then uses this geom's friction for its contacts, not the larger of the two)."""
+        mu = terrain.friction_of(surface, math.nan)
+        if math.isnan(mu):
+            return base
+        return base | {"friction": np.array([mu, 0.005, 0.0001]), "priority": 1}
+
     if terrain.ground and not terrain.gaps:
         spec.worldbody.add_geom(name="floor", material="floor_grid", type=mujoco.mjtGeom.mjGEOM_PLANE,
                                 size=[0, 0, 0.05], pos=[0, 0, floor_z], rgba=np.array([0.8, 0.8, 0.8, 1.0]),
-                                **world)  # fmt: skip
+                                **world(-1))  # fmt: skip
     elif terrain.ground:
         for i, (x, y) in enumerate(_ground_tiles(terrain)):
             spec.worldbody.add_geom(name="floor" if i == 0 else f"floor_{i}", material="floor_grid",
                                     type=mujoco.mjtGeom.mjGEOM_BOX,
                                     size=[(x[1] - x[0]) / 2, (y[1] - y[0]) / 2, _TILE_DEPTH / 2],
                                     pos=[(x[0] + x[1]) / 2, (y[0] + y[1]) / 2, floor_z - _TILE_DEPTH / 2],
-                                    rgba=np.array([0.8, 0.8, 0.8, 1.0]), **world)  # fmt: skip
+                                    rgba=np.array([0.8, 0.8, 0.8, 1.0]), **world(-1))  # fmt: skip
     for i, b in enumerate(terrain.boxes):
         if b.rise:  # a ramp: a convex prism whose top is the ramp's plane (reaching 1 cm below the floor)
             v, _ = meshes.prism(b.x, b.y, floor_z - 0.01, floor_z + b.height, floor_z + b.height + b.rise)
             spec.add_mesh(name=f"terrain_ramp_{i}", uservert=v.ravel().tolist())
             spec.worldbody.add_geom(name=f"terrain_box_{i}", type=mujoco.mjtGeom.mjGEOM_MESH,
                                     meshname=f"terrain_ramp_{i}", rgba=np.array([0.62, 0.55, 0.45, 1.0]),
-                                    **world)  # fmt: skip
+                                    **world(i))  # fmt: skip
             continue
         spec.worldbody.add_geom(name=f"terrain_box_{i}", type=mujoco.mjtGeom.mjGEOM_BOX,
                                 size=[(b.x[1] - b.x[0]) / 2, (b.y[1] - b.y[0]) / 2, b.height / 2],
                                 pos=[(b.x[0] + b.x[1]) / 2, (b.y[0] + b.y[1]) / 2, floor_z + b.height / 2],
-                                rgba=np.array([0.62, 0.55, 0.45, 1.0]), **world)  # fmt: skip
+                                rgba=np.array([0.62, 0.55, 0.45, 1.0]), **world(i))  # fmt: skip
 
 
 def _ground_tiles(terrain: Terrain, extent: float = _GROUND_EXTENT):

@@ -8,7 +8,7 @@ import numpy as np
 from ...model.feet import foot_radius
 from ...model.friction import smoothed_cone
 from ...model.terrain import slope_frame
-from ..footholds import knot_surfaces, neighbour_heights
+from ..footholds import knot_surfaces, neighbour_heights, stance_friction
 from ..sparse import Group, Order, int_columns
 from .base import ConstraintSet
 
@@ -46,22 +46,23 @@ class FrictionCone(ConstraintSet):
     name = "friction"
 
     def groups(self, layout, task, robot):
-        mu, nx = task.friction, layout.nx
+        nx = layout.nx
         kl = layout.interval_left
         frames = _surface_frames(layout, task)  # per phase: (nst, 3, 3) transposed surface frames, or None
+        mu = stance_friction(layout, task)  # per phase: (nst,) the coefficient of each stance foot's surface
 
         def rows(lam, p):
             f = lam.reshape(lam.shape[0], -1, 3)
             if frames[p] is not None:  # the forces in the surface frame: the cone about the normal
                 f = np.einsum("fij,nfj->nfi", frames[p], f)
-            return smoothed_cone(f, mu)[0]
+            return smoothed_cone(f, mu[p])[0]
 
         def gradient(lam, dlam, p):
             """Cone rows' derivatives ``(n, nst, c)`` from ``dlam (n, 3 nst, c)``, the forces' derivatives."""
             f = lam.reshape(lam.shape[0], -1, 3)
             if frames[p] is not None:
                 f = np.einsum("fij,nfj->nfi", frames[p], f)
-            grad = smoothed_cone(f, mu)[1]
+            grad = smoothed_cone(f, mu[p])[1]
             if frames[p] is not None:
                 grad = np.einsum("nfi,fij->nfj", grad, frames[p])
             n, nst = grad.shape[:2]
