@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from pdircol.ocp.task import load_task
-from pdircol.planner import build, solve_accurately, solver_options
+from pdircol.planner import build, solver_options
+from pdircol.refinement import solve_accurately
 
 ROOT = Path(__file__).resolve().parents[1]
 

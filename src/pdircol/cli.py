@@ -169,7 +169,7 @@ def _cmd_plan(args) -> int:
                   max_time=args.max_time)  # fmt: skip
     rep = result.report
     if result.interrupted is not None:
-        from .planner import interrupted_dir
+        from .rundir import interrupted_dir
 
         print(f"pdircol: interrupted ({rep['interrupted']}) after {rep['iterations']} iterations; {out} is "
               f"untouched, the best iterate is in {interrupted_dir(out)}", file=sys.stderr)  # fmt: skip

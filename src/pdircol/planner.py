@@ -20,30 +20,38 @@ from pathlib import Path
 
 import numpy as np
 
-from .accuracy import IntervalErrors, rollout_errors, terrain_penetration
-from .errors import PdircolError, TaskError
+from .accuracy import IntervalErrors, rollout_errors
+from .errors import TaskError
 from .model.coordinates import base_rpy, from_pinocchio
 from .model.robot import Robot, load_robot
 from .ocp.defaults import limits_used, resolve
-from .ocp.mesh import Mesh, refine
+from .ocp.footholds import footholds_report
+from .ocp.mesh import Mesh
 from .ocp.task import Task
 from .ocp.transcription import Transcription
-from .rundir import PLAN, REPORT, clear_derived, locked, new_save_id, plan_file, read_plan, read_report, write_json
-from .solvers.ipopt import SolveResult, solve
+from .refinement import interval_ratios, solve_accurately
+from .rundir import (
+    REPORT,
+    clear_derived,
+    failed_dir,
+    holds_good_plan,
+    interrupted_dir,
+    locked,
+    new_save_id,
+    plan_file,
+    read_plan,
+    write_json,
+)
+from .solvers.ipopt import SolveResult
 from .trajectory import Trajectory
 
 # Start near the solution: a small barrier parameter, the start kept (almost) where it is, and bound multipliers
 # mu / slack instead of 1 (which would need large constraint multipliers to balance). Measured on jump_forward
 # from its own trajectory.npz: 1 iteration (95 with monotone mu, 399 with IPOPT's defaults; cold: 43).
 WARM_START_OPTIONS = {"mu_init": 1e-8, "bound_push": 1e-9, "bound_frac": 1e-9, "bound_mult_init_method": "mu-based"}
-# A refinement round starts from a point that is off by the previous mesh's error; a barrier of 1e-4 lets IPOPT
-# take full steps away from the bounds again. Measured over the 24 minimal tasks and the 17 shipped ones (total
-# solve time of all rounds): mean 2.45 s, worst 9.4 s; with the options above mean 2.92 s, worst 9.9 s; with
-# IPOPT's defaults (bound push 1e-2) the plan drifts from the previous round and needs more rounds.
 # Wall-clock limit of a plan, all refinement rounds together ([solver] max_time, --max-time): the slowest shipped task
 # takes 40 s, the paper's trot took 535 s with SNOPT; an unreachable goal fails on the iteration limit in ~20 s.
 DEFAULT_MAX_TIME_S = 600.0
-REFINE_START_OPTIONS = {"mu_init": 1e-4, "bound_push": 1e-4, "bound_frac": 1e-4, "bound_mult_init_method": "mu-based"}
 INACCURATE = "inaccurate"
 
 
@@ -184,96 +192,6 @@ def start_from(task: Task, robot: Robot, start) -> tuple[Mesh | None, np.ndarray
     return None, np.clip(y, tr.lb, tr.ub)
 
 
-def interval_ratios(task: Task, traj: Trajectory, errors: IntervalErrors) -> np.ndarray:
-    """Per interval, the error over its tolerance (<= 1: accurate): the rollout errors and, on terrain, how deep a
-    foot cuts into it between the collocation points (tolerance ``2 limits.penetration_tolerance``, 0.2 mm)."""
-    ratio = errors.ratio(task.accuracy)
-    if not task.terrain.flat:
-        ratio = np.maximum(ratio, terrain_penetration(traj) / (2 * task.penetration_tolerance))
-    return ratio
-
-
-def _round_record(i, tr, res, errors, ratio, split) -> dict:
-    worst = errors.worst()
-    return {
-        "round": i, "knots": tr.mesh.n_instants, "knots_per_phase": list(tr.mesh.knots),
-        "intervals": tr.layout.n_intervals, "split": split, "status": res.status, "iterations": res.iterations,
-        "solve_time_s": res.solve_time_s,
-        "build_time_s": res.build_time_s, "max_error": worst, "max_error_ratio": float(ratio.max(initial=0.0)),
-        "intervals_over_tolerance": int(np.sum(ratio > 1.0)),
-    }  # fmt: skip
-
-
-def _round_line(rec) -> str:
-    e = rec["max_error"]
-    split = f", {rec['split']} intervals split" if rec["round"] else ""
-    return (f"pdircol: round {rec['round']}: {rec['knots']} knots{split}; {rec['status']}, {rec['iterations']} "
-            f"iterations, {rec['solve_time_s']:.2f} s; worst interval {e['position_m'] * 1e3:.2f} mm / "
-            f"{e['linear_velocity_m_s']:.3f} m/s / {e['joint_velocity_rad_s']:.2f} rad/s "
-            f"({rec['intervals_over_tolerance']} over tolerance)")  # fmt: skip
-
-
-def solve_accurately(task: Task, robot: Robot, tr: Transcription, y0, options: dict, first_options: dict,
-                     progress: bool = True, build_start: float | None = None,
-                     multipliers: dict | None = None, deadline: float = math.inf):  # fmt: skip
-    """Solve, measure every interval's error, refine and re-solve (warm) until accurate, out of rounds or past the
-    ``deadline`` (a ``time.perf_counter()`` value: each solve gets IPOPT's ``max_wall_time`` up to it).
-
-    Returns ``(transcription, result, errors, rounds)`` of the plan to keep: the last round, or the round before it
-    when a refinement round did not converge (its record says so). ``result`` carries the totals of all rounds.
-    """
-    tol = task.accuracy
-
-    def until_deadline(opts):
-        left = deadline - time.perf_counter()
-        return opts | {"max_wall_time": max(left, 1e-3)} if math.isfinite(left) else opts
-
-    res = solve(tr, y0=y0, options=until_deadline(first_options), progress=progress, build_start=build_start,
-                multipliers=multipliers)  # fmt: skip
-    rounds, spent = [], []  # spent: the SolveResult of every round, kept or not
-    split = 0
-    while True:
-        spent.append(res)
-        traj = Trajectory.from_solution(tr, res.y)
-        errors = rollout_errors(traj)
-        ratio = interval_ratios(task, traj, errors)
-        rounds.append(_round_record(len(rounds), tr, res, errors, ratio, split))
-        if progress:
-            print(_round_line(rounds[-1]), file=sys.stderr, flush=True)
-        if not res.converged or ratio.max(initial=0.0) <= 1.0 or len(rounds) > tol.max_rounds:
-            break
-        if time.perf_counter() >= deadline:
-            if progress:
-                print("pdircol: out of time (solver.max_time, --max-time): no more refinement rounds", file=sys.stderr,
-                      flush=True)  # fmt: skip
-            break
-        t_build = time.perf_counter()
-        mesh, y_next = refine(tr.mesh, tr.layout, res.y, tr.state_rates(res.y), ratio, task.uniform_dt)
-        split = int(np.sum(ratio > 1.0))
-        tr_next = tr.with_mesh(mesh)
-        res_next = solve(tr_next, y0=y_next, options=until_deadline(REFINE_START_OPTIONS | options),
-                         progress=progress, build_start=t_build)  # fmt: skip
-        if res_next.interrupted is not None:
-            spent.append(res_next)
-            res = dataclasses.replace(res, interrupted=res_next.interrupted)
-            break
-        if not res_next.converged:  # keep the converged (if inaccurate) plan of the round before
-            spent.append(res_next)
-            rec = _round_record(len(rounds), tr_next, res_next, errors, ratio, split)
-            rec.update(max_error=None, max_error_ratio=None, intervals_over_tolerance=None, kept=False)
-            rounds.append(rec)
-            if progress:
-                print(f"pdircol: round {rec['round']}: {res_next.status} after {res_next.iterations} iterations; "
-                      f"keeping round {rec['round'] - 1}", file=sys.stderr, flush=True)  # fmt: skip
-            break
-        tr, res = tr_next, res_next
-    timing = dict(res.timing, evaluation_s=sum(r.timing.get("evaluation_s", 0.0) for r in spent))
-    total = dataclasses.replace(res, iterations=sum(r.iterations for r in spent),
-                                solve_time_s=sum(r.solve_time_s for r in spent),
-                                build_time_s=sum(r.build_time_s for r in spent), timing=timing)  # fmt: skip
-    return tr, total, errors, rounds
-
-
 def make_report(task: Task, res: SolveResult, traj: Trajectory, checks: dict, extra: dict | None = None) -> dict:
     r = traj.robot
     qf = traj.q[-1]
@@ -313,8 +231,9 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
          max_time: float | None = None) -> Plan:  # fmt: skip
     """Solve ``task`` to its accuracy tolerance (refining the mesh as needed) and return the :class:`Plan`; with
     ``out`` also write ``report.json``, ``trajectory.npz`` and ``trajectory.csv`` there. A plan that is not
-    converged and accurate never replaces one that is (unless ``force``): it goes to :func:`failed_dir` beside
-    ``out``; an interrupted solve's best iterate always goes to :func:`interrupted_dir`.
+    converged and accurate never replaces one that is (unless ``force``): it goes beside ``out``
+    (:func:`pdircol.rundir.failed_dir`); an interrupted solve's best iterate always goes to
+    :func:`pdircol.rundir.interrupted_dir`.
 
     ``warm_start``: a previous :class:`Plan` or the path of its ``trajectory.npz``.
     ``options``: IPOPT options over the task's ``[solver]``. ``max_time``: seconds for all rounds together (default
@@ -357,10 +276,7 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
              "limits_used": limits_used(task, robot), "assumptions": list(robot.assumptions)}  # fmt: skip
     if not task.terrain.flat:
         extra["terrain"] = task.terrain.as_dict()
-        extra["footholds"] = [{"foot": robot.feet[j], "first_phase": p0, "surface": r.surface, "x": list(r.x),
-                               "y": list(r.y), "height": r.height, "slope": r.slope, "x_ref": r.x_ref,
-                               "friction": task.terrain.friction_of(r.surface, task.friction)}
-                              for (j, p0), r in sorted(task.footholds.items())]
+        extra["footholds"] = footholds_report(task, robot.feet)
     report = make_report(task, res, traj, checks, extra)
     report["accurate"] = accurate if res.converged else False
     if res.converged and not accurate:
@@ -378,30 +294,6 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
                 target = Path(out)
             result.saved_to = result.save(target)
     return result
-
-
-def interrupted_dir(out) -> Path:
-    """Where the best iterate of an interrupted solve is written: ``<out>.interrupted`` beside ``out``."""
-    out = Path(out)
-    return out.with_name(out.name + ".interrupted")
-
-
-def failed_dir(out) -> Path:
-    """Where a plan that is not converged and accurate goes when ``out`` holds one that is: ``<out>.failed``."""
-    out = Path(out)
-    return out.with_name(out.name + ".failed")
-
-
-def holds_good_plan(out) -> bool:
-    """Whether the directory ``out`` holds a converged, accurate plan (its report and trajectory of one save)."""
-    out = Path(out)
-    if not (out / REPORT).is_file() or not (out / PLAN).is_file():
-        return False
-    try:
-        rep = read_report(out) or {}
-    except PdircolError:  # unreadable, or a report of another save than the trajectory: nothing worth keeping
-        return False
-    return bool(rep.get("converged") and rep.get("accurate", True) and not rep.get("interrupted"))
 
 
 def verify_trajectory(traj: Trajectory, mu: float, dense: dict | None = None,

@@ -254,3 +254,27 @@ def write_plan(directory, robot, knots: dict, dense: dict, robot_spec: str, mesh
     )  # fmt: skip
     _atomic(d / PLAN_CSV, lambda f: np.savetxt(f, table, delimiter=",", header=",".join(header), comments="",
                                                fmt="%.9g"))  # fmt: skip
+
+
+def interrupted_dir(out) -> Path:
+    """Where the best iterate of an interrupted solve is written: ``<out>.interrupted`` beside ``out``."""
+    out = Path(out)
+    return out.with_name(out.name + ".interrupted")
+
+
+def failed_dir(out) -> Path:
+    """Where a plan that is not converged and accurate goes when ``out`` holds one that is: ``<out>.failed``."""
+    out = Path(out)
+    return out.with_name(out.name + ".failed")
+
+
+def holds_good_plan(out) -> bool:
+    """Whether the directory ``out`` holds a converged, accurate plan (its report and trajectory of one save)."""
+    out = Path(out)
+    if not (out / REPORT).is_file() or not (out / PLAN).is_file():
+        return False
+    try:
+        rep = read_report(out) or {}
+    except PdircolError:  # unreadable, or a report of another save than the trajectory: nothing worth keeping
+        return False
+    return bool(rep.get("converged") and rep.get("accurate", True) and not rep.get("interrupted"))

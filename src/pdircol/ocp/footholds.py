@@ -136,3 +136,12 @@ def neighbour_heights(layout: Layout, footholds: dict | None, p: int, j: int) ->
     nxt = [r.top_max for p0, r in runs if p0 > p][:1]
     hs = prev + nxt
     return max(hs) if hs else 0.0
+
+
+def footholds_report(task, feet) -> list[dict]:
+    """report.json ``footholds``: every stance run's foot, first phase, surface (-1 the ground), region, plane and
+    friction coefficient."""
+    return [{"foot": feet[j], "first_phase": p0, "surface": r.surface, "x": list(r.x), "y": list(r.y),
+             "height": r.height, "slope": r.slope, "x_ref": r.x_ref,
+             "friction": task.terrain.friction_of(r.surface, task.friction)}
+            for (j, p0), r in sorted(task.footholds.items())]  # fmt: skip
