@@ -22,8 +22,8 @@ from .trajectory import Trajectory
 
 # A refinement round starts from a point that is off by the previous mesh's error; a barrier of 1e-4 lets IPOPT
 # take full steps away from the bounds again. Measured over the 24 minimal tasks and the 17 shipped ones (total
-# solve time of all rounds): mean 2.45 s, worst 9.4 s; with the planner's WARM_START_OPTIONS mean 2.92 s, worst 9.9 s; with
-# IPOPT's defaults (bound push 1e-2) the plan drifts from the previous round and needs more rounds.
+# solve time of all rounds): mean 2.45 s, worst 9.4 s; with the planner's WARM_START_OPTIONS mean 2.92 s, worst
+# 9.9 s; with IPOPT's defaults (bound push 1e-2) the plan drifts from the previous round and needs more rounds.
 REFINE_START_OPTIONS = {"mu_init": 1e-4, "bound_push": 1e-4, "bound_frac": 1e-4, "bound_mult_init_method": "mu-based"}
 
 

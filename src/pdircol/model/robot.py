@@ -195,7 +195,11 @@ def load_robot(
     q_stand = _level(model, foot_ids, q_stand)
     tau_limit = None
     if torque_limit is not None:
-        tau_limit = np.broadcast_to(np.asarray(torque_limit, dtype=float), (nu,)).copy()
+        given = np.asarray(torque_limit, dtype=float)
+        if given.ndim and given.size != nu:
+            raise TaskError("limits.torque", f"needs one number or {nu} (one per joint, in the model's order), "
+                            f"got {given.size}")  # fmt: skip
+        tau_limit = np.broadcast_to(given, (nu,)).copy()
         if np.any(~np.isfinite(tau_limit)) or np.any(tau_limit <= 0):
             raise TaskError("limits.torque", "torque limits must be finite and positive")
     q_lower = np.array(model.lowerPositionLimit[7:], dtype=float)

@@ -24,6 +24,8 @@ def interval(value, fld: str, allow_scalar: bool = True) -> tuple[float, float]:
         lo, hi = num(value[0], fld), num(value[1], fld)
         if lo > hi:
             raise TaskError(fld, f"lower bound {lo} is above upper bound {hi}")
+        if lo == hi and math.isinf(lo):
+            raise TaskError(fld, f"[{lo}, {hi}] admits no value; give a finite bound, e.g. [0.2, inf]")
         return lo, hi
     if not allow_scalar:
         raise TaskError(fld, f"expected [lo, hi], got {value!r}")

@@ -99,6 +99,8 @@ def _step(value, fld: str) -> tuple[float, float]:
     lo, hi = _times(value, fld)
     if lo <= 0:
         raise TaskError(fld, "the minimum time step must be positive, e.g. [0.005, 0.1]")
+    if not math.isfinite(hi):
+        raise TaskError(fld, "the maximum time step must be finite, e.g. [0.005, 0.1]")
     return lo, hi
 
 
@@ -256,7 +258,8 @@ def _parse_solver(solver: dict) -> dict:
             "solver.hessian_approximation",
             "only 'limited-memory' is available (no second derivatives of the constrained dynamics)",
         )
-    if "max_iter" in solver and (not isinstance(solver["max_iter"], int) or solver["max_iter"] < 1):
+    max_iter = solver.get("max_iter", 1)
+    if isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 1:
         raise TaskError("solver.max_iter", "must be a positive integer")
     if "tol" in solver:
         num(solver["tol"], "solver.tol", True)
@@ -333,7 +336,9 @@ def load_task(path: str | Path) -> Task:
     if not path.is_file():
         raise TaskError("task", f"no task file at '{path}'")
     try:
-        doc = tomllib.loads(path.read_text())
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise TaskError("task", f"'{path}' is not valid TOML: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise TaskError("task", f"'{path}' is not UTF-8 text (byte {exc.start}); save it as UTF-8") from None
     return parse_task(doc, str(path))

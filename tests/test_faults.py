@@ -1,0 +1,159 @@
+"""The fault and bad-input campaign: every case is one line naming the field, option or file, exit 2, no
+traceback, before any solve, and the converged plan already in the output directory is left exactly as it was.
+
+Task-file cases write a file and run ``pdircol plan FILE --out DIR``; option and file cases run the command on a
+plan directory (or a corrupt / empty one). In-process (``pdircol.cli.main``), so the campaign costs seconds.
+"""
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+from pdircol import cli, rundir
+
+BASE = """name = "j"
+[robot]
+model = "hyq"
+feet = ["lf_foot", "rf_foot", "lh_foot", "rh_foot"]
+[phases]
+contacts = ["1111", "0000", "1111"]
+[goal]
+x = [0.2, inf]
+[limits]
+torque = 120.0
+friction = 0.4
+"""
+FEET = 'feet = ["lf_foot", "rf_foot", "lh_foot", "rh_foot"]'
+CONTACTS = 'contacts = ["1111", "0000", "1111"]'
+TASK = Path(__file__).resolve().parents[1] / "tasks" / "jump_forward.toml"
+
+
+def sub(old, new):
+    assert old in BASE
+    return BASE.replace(old, new)
+
+
+TASK_CASES = [  # (task file text, what the one line names)
+    (b"\xff\xfe\x00", "not UTF-8"),
+    ("", "robot.model"),
+    (sub(FEET, 'feet = "lf_foot"'), "robot.feet"),
+    (sub('"rh_foot"]', '"lh_foot"]'), "listed twice"),
+    (sub(FEET, FEET + "\nstanding = [0.1, 0.2]"), "robot.standing"),
+    (sub('"0000"', '"00x0"'), "phases.contacts[1]"),
+    (sub(CONTACTS, "contacts = []"), "phases.contacts"),
+    (sub(CONTACTS, "contacts = [1111, 0, 1111]"), "phases.contacts[0]"),
+    (sub(CONTACTS, CONTACTS + '\nnodes = "many"'), "phases.nodes"),
+    (sub(CONTACTS, CONTACTS + "\nnodes = 100000"), "at most 2000"),
+    (sub("x = [0.2, inf]", "x = [inf, inf]"), "goal.x"),
+    (sub("x = [0.2, inf]", "x = [-inf, -inf]"), "goal.x"),
+    (sub("x = [0.2, inf]", 'x = "far"'), "goal.x"),
+    (sub("x = [0.2, inf]", "x = nan"), "goal.x"),
+    (sub("x = [0.2, inf]", "yaw_deg = [1, 2, 3]"), "goal.yaw_deg"),
+    (sub("torque = 120.0", "torque = -1.0"), "limits.torque"),
+    (sub("torque = 120.0", "torque = [120.0, 120.0]"), "limits.torque: needs one number or 12"),
+    (sub("torque = 120.0", "torque = true"), "limits.torque"),
+    (sub("friction = 0.4", "friction = 0.0"), "limits.friction"),
+    (sub("friction = 0.4", "friction = nan"), "limits.friction"),
+    (BASE + "dt = [0.01, inf]\n", "limits.dt: the maximum time step must be finite"),
+    (BASE + "dt = [0.1, 0.01]\n", "limits.dt"),
+    (BASE + "speed_limit = 3\n", "limits.speed_limit"),
+    (BASE + "[solver]\nmax_iter = true\n", "solver.max_iter"),
+    (BASE + '[solver]\ntol = "small"\n', "solver.tol"),
+    (BASE + "[solver]\nmax_time = 0\n", "solver.max_time"),
+    (BASE + "[solver]\nipopt = 3\n", "solver.ipopt"),
+    (BASE + '[solver]\nhessian_approximation = "exact"\n', "solver.hessian_approximation"),
+    (BASE + "[solver.ipopt]\nno_such_option = 1\n", "IPOPT option no_such_option=1"),
+    (BASE + "[cost]\ntorque = -1.0\n", "cost.torque"),
+    (BASE + "[cost]\nbeauty = 1.0\n", "cost.beauty"),
+    (BASE + "[extras]\na = 1\n", "task.extras"),
+    (sub('name = "j"', 'name = "../../etc"'), "name"),
+    (sub('name = "j"', f'name = "{"a" * 300}"'), "name"),
+    (BASE + '[guess]\ntrajectory = "no/such/dir"\n', "guess.trajectory"),
+    (BASE + "[guess]\ndt = -0.1\n", "guess.dt"),
+    (BASE + "[terrain]\nboxes = 3\n", "terrain.boxes"),
+    (BASE + "[terrain]\nboxes = [ { x = [0.5, 1.0], y = [-1, 1] } ]\n", "terrain.boxes[0].height"),
+    (BASE + "[terrain]\nramps = [ { x = [0.5, 1.0], y = [-1, 1], z = [0.1] } ]\n", "terrain.ramps[0].z"),
+    (BASE + "[terrain]\nfriction = -0.1\n", "terrain.friction"),
+    (BASE + '[terrain]\nground = "yes"\n', "terrain.ground"),
+    (BASE + "[terrain]\ngaps = [ { x = [-0.5, 0.5] } ]\n", "has no surface under it"),
+    (BASE + '[start]\nx = "a"\n', "start.x"),
+    (BASE + "[accuracy]\nmax_rounds = 1.5\n", "accuracy.max_rounds"),
+    (BASE + "[accuracy]\nvelocity = -1\n", "accuracy.velocity"),
+]  # fmt: skip
+
+OPTION_CASES = [  # (argv with GOOD / CORRUPT / EMPTY / TASK / FILE placeholders, what the one line names)
+    (["plan", "TASK", "--out", "GOOD", "-q", "--tol", "-1"], "--tol"),
+    (["plan", "TASK", "--out", "GOOD", "-q", "--max-time", "nan"], "--max-time"),
+    (["plan", "TASK", "--out", "GOOD", "-q", "--max-time", "0"], "--max-time"),
+    (["plan", "TASK", "--out", "GOOD", "-q", "--ipopt", "tol"], "--ipopt"),
+    (["plan", "TASK", "--out", "GOOD", "-q", "--ipopt", "tol=-1"], "IPOPT option tol=-1"),
+    (["plan", "TASK", "--out", "FILE", "-q"], "--out"),
+    (["plan", "TASK", "--out", "GOOD", "-q", "--warm-start", "EMPTY/nope.npz"], "--warm-start"),
+    (["plan", "TASK", "--out", "GOOD", "-q", "--warm-start", "CORRUPT/trajectory.npz"], "not a readable npz file"),
+    (["plan", "EMPTY/nope.toml", "--out", "GOOD", "-q"], "no task file"),
+    (["track", "EMPTY"], "no trajectory.npz"),
+    (["track", "CORRUPT"], "not a readable npz file"),
+    (["track", "GOOD", "--hold", "1e9"], "--hold"),
+    (["track", "GOOD", "--mass-scale", "nan"], "--mass-scale"),
+    (["track", "GOOD", "--mass-scale", "-1"], "--mass-scale"),
+    (["track", "GOOD", "--friction", "-1"], "--friction"),
+    (["track", "GOOD", "--noise", "-1"], "--noise"),
+    (["track", "GOOD", "--push", "lots"], "--push"),
+    (["track", "GOOD", "--push", "100:w:50"], "--push"),
+    (["render", "GOOD", "--speed", "1e-6"], "--speed"),
+    (["render", "GOOD", "--size", "big"], "--size"),
+    (["render", "GOOD", "--size", "100000x100000"], "--size"),
+    (["render", "GOOD", "--fps", "0"], "--fps"),
+    (["render", "CORRUPT"], "not a readable npz file"),
+    (["view", "GOOD", "--fps", "1e5"], "--fps"),
+    (["view", "GOOD", "--fps", "nan"], "--fps"),
+    (["view", "CORRUPT"], "not a readable npz file"),
+    (["plot", "EMPTY"], "no trajectory.npz"),
+    (["plot", "CORRUPT"], "not a readable npz file"),
+]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def dirs(jump_plan, tmp_path_factory):
+    """A directory with a converged plan, a corrupt one, an empty one and a regular file."""
+    root = tmp_path_factory.mktemp("faults")
+    good = root / "good"
+    shutil.copytree(jump_plan[1], good)
+    shutil.rmtree(good / "plots", ignore_errors=True)
+    corrupt, empty = root / "corrupt", root / "empty"
+    corrupt.mkdir()
+    empty.mkdir()
+    (corrupt / rundir.PLAN).write_bytes(b"PK\x03\x04garbage")
+    (root / "afile").write_text("x")
+    return {"GOOD": good, "CORRUPT": corrupt, "EMPTY": empty, "FILE": root / "afile", "root": root}
+
+
+def _snapshot(d):
+    return {p.name: p.read_bytes() for p in sorted(d.iterdir()) if p.is_file()}
+
+
+def _one_line_exit_2(argv, expect, capsys, good):
+    before = _snapshot(good)
+    capsys.readouterr()
+    rc = cli.main([str(a) for a in argv])
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert rc == 2, err
+    assert len(err) == 1 and expect in err[0], err
+    assert "Traceback" not in err[0] and "internal error" not in err[0]
+    assert _snapshot(good) == before  # the converged plan there is untouched
+
+
+@pytest.mark.parametrize("text, expect", TASK_CASES, ids=range(len(TASK_CASES)))
+def test_bad_task_file(text, expect, dirs, capsys, tmp_path):
+    path = tmp_path / "task.toml"
+    path.write_bytes(text if isinstance(text, bytes) else text.encode())
+    _one_line_exit_2(["plan", path, "--out", dirs["GOOD"], "-q"], expect, capsys, dirs["GOOD"])
+
+
+@pytest.mark.parametrize("argv, expect", OPTION_CASES, ids=[" ".join(a[:1] + a[2:]) for a, _ in OPTION_CASES])
+def test_bad_option_or_file(argv, expect, dirs, capsys):
+    argv = [str(TASK) if a == "TASK" else a for a in argv]
+    for key in ("GOOD", "CORRUPT", "EMPTY", "FILE"):
+        argv = [a.replace(key, str(dirs[key])) if a.startswith(key) else a for a in argv]
+    _one_line_exit_2(argv, expect, capsys, dirs["GOOD"])
