@@ -78,7 +78,8 @@ def test_quadrature_estimate_ranks_intervals_like_the_rollout(coarse_jump):
     a = rollout_errors(coarse_jump.trajectory).ratio(tol)
     b = quadrature_errors(coarse_jump.trajectory).ratio(tol)
     assert np.argmax(a) == np.argmax(b)
-    assert np.mean((a > 1) == (b > 1)) >= 0.7
+    rank = np.corrcoef(np.argsort(np.argsort(a)), np.argsort(np.argsort(b)))[0, 1]  # Spearman's
+    assert rank >= 0.8  # the README's claim: the cheaper estimate ranks the intervals alike (not: its scale)
 
 
 def test_coarse_task_refines_to_the_tolerance(coarse_jump):

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pdircol.ocp.mesh import MAX_PIECES, Mesh, pieces, refine
+from pdircol.ocp.mesh import ERROR_ORDER, MAX_PIECES, PIECE_STEP_SLACK, Mesh, growth, pieces, refine
 from pdircol.ocp.spline import hermite
 from pdircol.ocp.task import load_task
 from pdircol.planner import build
@@ -22,6 +22,13 @@ def test_pieces_follow_the_error_ratio():
     # uniform steps: every interval of a phase gets the most pieces any of them needs
     worst = pieces(np.array([3.0]), [np.arange(1)], uniform=False)[0]
     assert pieces(np.array([0.5, 0.5, 3.0, 0.1, 0.1]), iv, uniform=True).tolist() == [worst] * 3 + [1, 1]
+
+
+def test_growth_keeps_the_predicted_error_within_the_tolerance():
+    assert growth(0.0) == growth(0.01) == PIECE_STEP_SLACK  # far inside: the general bound
+    assert growth(1.0) == 1.0  # at the tolerance: not longer
+    for r in (0.7, 0.8, 0.95):  # predicted error ratio after growing: r g^ERROR_ORDER <= 1
+        assert 1.0 < growth(r) < PIECE_STEP_SLACK and r * growth(r) ** ERROR_ORDER <= 1.0 + 1e-12
 
 
 def test_mesh_from_task_applies_step_bounds_per_phase():
@@ -65,6 +72,8 @@ def test_refine_keeps_old_knots_and_puts_new_ones_on_the_spline(solved):
         np.testing.assert_allclose(DT2[new : new + n[m]], DT[m] / n[m])
         if n[m] > 1:  # a piece may not grow back to the parent's step
             assert np.all(mesh.dt_hi[new : new + n[m]] < DT[m]) and np.all(mesh.dt_lo[new : new + n[m]] <= DT[m] / n[m])
+        else:  # an accurate interval may grow only as far as its predicted error stays within the tolerance
+            assert mesh.dt_hi[new] <= max(growth(ratio[m]) * DT[m], tr.mesh.dt_lo[m]) + 1e-15
         new += n[m]
     assert new == tr2.layout.n_intervals
     # the carried-over point is (nearly) feasible: only the split intervals' own error is left in the defects

@@ -186,3 +186,25 @@ def test_drift_is_jacobian_rate_times_v(r):
     for vel in (v, v_minus):
         drift = pj.constraint_drift(r, q, vel, mask)
         assert rel(pj.constraint_jacobian_rate(r, q, vel, mask) @ vel, drift) < TOL
+
+
+@pytest.mark.parametrize("mask", [(True, True, True, True), (True, False, False, True), (False,) * 4])
+def test_motion_torque_explains_the_motion(r, mask):
+    """The initial guess's torques (pdircol.model.posture.motion_torque): with contact forces they balance
+    Pinocchio's RNEA of the motion, ``S^T tau + Jc^T f = M a + h``."""
+    from pdircol.model.posture import motion_torque
+
+    rng = np.random.default_rng(3)
+    q = r.q_stand.copy()
+    v, a = rng.standard_normal(r.nv), rng.standard_normal(r.nv)
+    tau = motion_torque(r, q, mask, v, a)
+    rhs = pin.rnea(r.model, r.data, q, v, a) - pj.selection_matrix(r).T @ tau
+    if any(mask):
+        Jc = pj.constraint_jacobian(r, q, mask)
+        f = np.linalg.lstsq(Jc.T, rhs, rcond=None)[0]
+        rhs = rhs - Jc.T @ f
+    # four or two stance feet: 12 + 12 or 12 + 6 unknowns for 18 equations, the base rows need the forces; in flight
+    # the base rows cannot be met by torques (the least-squares residual is the base's), the joint rows are exact
+    np.testing.assert_allclose(rhs[6:], 0.0, atol=1e-9)
+    if sum(mask) == 4:
+        np.testing.assert_allclose(rhs, 0.0, atol=1e-9)

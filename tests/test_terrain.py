@@ -115,12 +115,16 @@ def test_start_over_a_gap_and_a_goal_without_ground_are_rejected(terrain, messag
 
 
 def test_flat_ground_is_bit_for_bit_what_it_was():
-    """The NLP of two shipped flat tasks against values stored before terrain existed."""
+    """The NLP of two shipped flat tasks against values stored before terrain existed (the initial guess's torques
+    changed since, on purpose: from a quasi-static balance to the inverse dynamics of the sketched motion)."""
     ref = np.load(ROOT / "tests" / "data" / "flat_reference.npz")
     for name in ("jump_forward", "trot"):
         _, tr = build(load_task(ROOT / "tasks" / f"{name}.toml"))
-        y0 = tr.initial_guess()
-        np.testing.assert_array_equal(y0, ref[f"{name}_y0"])
+        y0, lay = tr.initial_guess(), tr.layout
+        torque = np.zeros(len(y0), dtype=bool)
+        torque[lay.w_cols[:, lay.nx :].ravel()] = True
+        np.testing.assert_array_equal(y0[~torque], ref[f"{name}_y0"][~torque])
+        y0 = ref[f"{name}_y0"]
         y = y0 + 1e-3 * np.random.default_rng(0).standard_normal(len(y0)) * (tr.lb < tr.ub)
         st = tr.constraint_structure()
         digest = hashlib.sha1(st.rows.astype(np.int64).tobytes() + st.cols.astype(np.int64).tobytes()).hexdigest()

@@ -31,9 +31,10 @@ def inverse_kinematics(robot, base_s: np.ndarray, targets: np.ndarray, q_joints0
     return q[7:]
 
 
-def quasi_static_torque(robot, q: np.ndarray, mask) -> np.ndarray:
-    """Least-squares ``tau`` with ``S^T tau + Jc^T f = g(q)`` for the stance feet of ``mask``."""
-    g = pin.computeGeneralizedGravity(robot.model, robot.data, q)
+def motion_torque(robot, q: np.ndarray, mask, v: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """Least-squares ``tau`` with ``S^T tau + Jc^T f = M(q) a + h(q, v)`` (Pinocchio's RNEA) for the stance feet of
+    ``mask`` and contact forces ``f`` (with ``v = a = 0`` the quasi-static balance against gravity)."""
+    g = pin.rnea(robot.model, robot.data, q, v, a)
     if not any(mask):
         return g[6:].copy()
     Jc = constraint_jacobian(robot, q, mask)

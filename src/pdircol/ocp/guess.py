@@ -4,8 +4,9 @@ The base pose moves from standing to a point of the goal set along a smooth step
 Every foot gets footholds spread evenly between its standing position and its position under the final base
 pose; it stays on its foothold while in stance and travels between footholds in swing, lifted by a sine arc.
 The joints follow from inverse kinematics of the feet (damped Gauss-Newton on Pinocchio's frame Jacobians),
-velocities from finite differences of the knots (Pinocchio's ``difference``, so they live in the same tangent
-space as ``v``), torques from a quasi-static balance ``S^T tau + Jc^T f = g(q)`` (least squares).
+velocities and accelerations from finite differences of the knots (Pinocchio's ``difference``, so they live in the
+same tangent space as ``v``), torques from the inverse dynamics ``S^T tau + Jc^T f = M a + h`` of that motion
+(least squares over torques and contact forces).
 
 Starting where the stance feet do not slide makes IPOPT's job the dynamics alone: on the shipped jump this
 cut the iterations and removed their sensitivity to numerical noise (measured in ``bench/plan_bench.py``).
@@ -19,7 +20,7 @@ import pinocchio as pin
 from ..errors import TaskError
 from ..model.coordinates import from_pinocchio, to_pinocchio
 from ..model.feet import foot_radius
-from ..model.posture import inverse_kinematics, quasi_static_torque
+from ..model.posture import inverse_kinematics, motion_torque
 from ..model.robot import Robot
 from ..model.terrain import EDGE_MARGIN, FLAT, Terrain
 from .layout import Layout
@@ -178,6 +179,13 @@ def follow_feet(layout: Layout, s_start: np.ndarray, s_goal: np.ndarray, base: n
         base[:, i] = s_start[i] + a * (s_goal[i] - s_start[i])
 
 
+def _neighbours(kt: np.ndarray, k: int) -> tuple[int, int]:
+    """The knots before and after knot ``k`` at other times (a boundary's two knots share a time)."""
+    a = k - 1 if kt[k - 1] < kt[k] else max(k - 2, 0)
+    b = k + 1 if kt[k + 1] > kt[k] else min(k + 2, len(kt) - 1)
+    return a, b
+
+
 def sketch(layout: Layout, robot: Robot, s_goal: np.ndarray, swing_height: float, dts: np.ndarray,
            terrain: Terrain = FLAT, s_start: np.ndarray | None = None) -> tuple[np.ndarray, dict]:  # fmt: skip
     """The initial guess ``y`` on ``layout`` with interval steps ``dts``, from ``s_start`` (default standing at the
@@ -206,15 +214,22 @@ def sketch(layout: Layout, robot: Robot, s_goal: np.ndarray, swing_height: float
     Q = [to_pinocchio(s) for s in S]
     V = np.zeros((layout.n_knots, layout.nv))
     for k in range(1, layout.n_knots - 1):
-        # neighbours at other times (a boundary's two knots share a time and a configuration)
-        a = k - 1 if kt[k - 1] < kt[k] else max(k - 2, 0)
-        b = k + 1 if kt[k + 1] > kt[k] else min(k + 2, layout.n_knots - 1)
+        a, b = _neighbours(kt, k)
         if kt[b] > kt[a]:
             V[k] = pin.difference(r.model, Q[a], Q[b]) / (kt[b] - kt[a])
+    # accelerations by the same differences: the torques (with least-squares contact forces) explain the sketched
+    # motion, not only gravity. The defects' sum at the start about halves on jumps and walks; over the 24 shipped
+    # and 26 minimal tasks (with the refinement's error-based growth bound, ocp.mesh.growth) mean iterations
+    # 152 -> 128 and 84 -> 67, all accurate.
+    A = np.zeros((layout.n_knots, layout.nv))
+    for k in range(1, layout.n_knots - 1):
+        a, b = _neighbours(kt, k)
+        if kt[b] > kt[a]:
+            A[k] = (V[b] - V[a]) / (kt[b] - kt[a])
     U = np.empty((layout.n_knots, layout.nu))
     lim = 0.95 * r.tau_limit
     for k in range(layout.n_knots):
-        U[k] = np.clip(quasi_static_torque(r, Q[k], layout.contact[k]), -lim, lim)
+        U[k] = np.clip(motion_torque(r, Q[k], layout.contact[k], V[k], A[k]), -lim, lim)
     S = np.array([from_pinocchio(q) for q in Q])
     S[:, 3:6] = base[:, 3:6]  # keep the unwrapped yaw of the path
     return np.concatenate([np.concatenate([S, V, U], axis=1).ravel(), dts]), holds

@@ -25,11 +25,13 @@ ERROR_ORDER = 2.5
 TARGET_RATIO = 0.5
 MAX_PIECES = 4
 # In the next round every interval may grow to this factor over its step (a split interval's pieces: over their
-# share of the parent's), and the pieces shrink to half of it below the task's minimum step. Without the bound the
+# share of the parent's; an accurate interval no more than keeps its predicted error within the tolerance,
+# :func:`growth`), and the pieces shrink to half of it below the task's minimum step. Without the bound the
 # optimizer (the steps are free, the cost often zero) lengthens intervals that were accurate, or undoes a split:
 # trot_over_beam from another start went 0.028 -> 0.051 -> 0.208 m/s over three rounds and ended inaccurate (with
-# the bound: accurate in 3 rounds). Over the 24 shipped and 26 minimal tasks: mean iterations 149 -> 152 and
-# 89 -> 84, the slowest minimal task 6.4 -> 4.0 s, all accurate either way.
+# the bound: accurate in 3 rounds). With the 25 % bound alone trot_onto_platform still ended inaccurate from the
+# inverse-dynamics guess (a 0.8-of-tolerance interval grown by 25 % is predicted at 1.4); with the error-based bound
+# it is accurate in 3 rounds.
 PIECE_STEP_SLACK = 1.25
 
 
@@ -82,6 +84,13 @@ def pieces(ratio: np.ndarray, phase_intervals, uniform: bool) -> np.ndarray:
     return n
 
 
+def growth(ratio: float) -> float:
+    """How much an interval that is within tolerance (error / tolerance ``ratio <= 1``) may lengthen in the next
+    round: at most :data:`PIECE_STEP_SLACK`, and no more than keeps its predicted error (``~ h^ERROR_ORDER``)
+    within the tolerance."""
+    return float(min(PIECE_STEP_SLACK, max(1.0, (1.0 / max(ratio, 1e-12)) ** (1.0 / ERROR_ORDER))))
+
+
 def refine(mesh: Mesh, lay, y: np.ndarray, F: np.ndarray, ratio: np.ndarray, uniform_dt: bool = False
            ) -> tuple[Mesh, np.ndarray]:  # fmt: skip
     """Split the intervals of ``mesh`` (variables laid out by ``lay``, a :class:`~pdircol.ocp.layout.Layout`) with
@@ -106,7 +115,7 @@ def refine(mesh: Mesh, lay, y: np.ndarray, F: np.ndarray, ratio: np.ndarray, uni
             dts += [h / c] * c
             if c == 1:
                 lo.append(mesh.dt_lo[m])
-                hi.append(min(mesh.dt_hi[m], max(PIECE_STEP_SLACK * h, mesh.dt_lo[m])))
+                hi.append(min(mesh.dt_hi[m], max(growth(ratio[m]) * h, mesh.dt_lo[m])))
             else:
                 a = min(mesh.dt_lo[m], 0.5 * h / c)
                 lo += [a] * c
