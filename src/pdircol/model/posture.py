@@ -1,5 +1,5 @@
 """Postures from foot positions: inverse kinematics of the feet (damped Gauss-Newton on Pinocchio's frame
-Jacobians) and quasi-static torques ``S^T tau + Jc^T f = g(q)`` (least squares). Used for the standing crouch of a
+Jacobians) and the torques of a motion ``S^T tau + Jc^T f = M a + h`` (least squares). Used for the standing crouch of a
 model (:mod:`pdircol.model.robot`) and the initial guess (:mod:`pdircol.ocp.guess`)."""
 
 from __future__ import annotations

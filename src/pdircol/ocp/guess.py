@@ -1,4 +1,4 @@
-"""Default initial guess: a kinematically consistent, quasi-static sketch of the motion.
+"""Default initial guess: a kinematically consistent sketch of the motion, with the torques that explain it.
 
 The base pose moves from standing to a point of the goal set along a smooth step (zero velocity at both ends).
 Every foot gets footholds spread evenly between its standing position and its position under the final base

@@ -86,7 +86,7 @@ class Transcription:
 
     # initial guess ----------------------------------------------------------------------------------
     def initial_guess(self) -> np.ndarray:
-        """Default start (:mod:`pdircol.ocp.guess`): feet on footholds, joints by IK, quasi-static torques."""
+        """Default start (:mod:`pdircol.ocp.guess`): feet on footholds, joints by IK, torques by inverse dynamics."""
         y = self._sketch()[0] if self._guess is None else self._guess
         return np.clip(y, self.lb, self.ub)
 
