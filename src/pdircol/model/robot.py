@@ -10,6 +10,7 @@ the base frame, joints in the model's order.
 
 from __future__ import annotations
 
+import functools
 import os
 from dataclasses import dataclass, field
 
@@ -103,6 +104,18 @@ class Robot:
         pin.framesForwardKinematics(self.model, d, self.q_stand)
         return float(np.mean([d.oMi[h].translation[2] - d.oMf[f].translation[2]
                               for h, f in zip(self.hip_joints(), self.foot_ids, strict=True)]))  # fmt: skip
+
+    @functools.cached_property
+    def reach(self) -> float:
+        """An upper bound on how far a foot can be from the base origin (m): the sum of the lengths of its leg's
+        links (joint placements, then the foot frame), the longest leg; by the triangle inequality no posture puts
+        a foot farther."""
+        m = self.model
+        out = 0.0
+        for chain, fid in zip(_leg_chains(self), self.foot_ids, strict=True):
+            links = [np.linalg.norm(m.jointPlacements[j].translation) for j in chain]
+            out = max(out, float(sum(links) + np.linalg.norm(m.frames[fid].placement.translation)))
+        return out
 
     # contacts --------------------------------------------------------------------------------------
     def contact_set(self, mask) -> ContactSet:

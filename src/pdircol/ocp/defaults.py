@@ -29,6 +29,7 @@ import math
 
 import numpy as np
 
+from ..errors import TaskError
 from ..model.friction import DEFAULT_FRICTION, min_normal_force
 from ..model.robot import Robot
 from .task import Task, check_feasibility
@@ -78,7 +79,21 @@ def resolve(task: Task, robot: Robot) -> Task:
         if key in filled and reach and filled[key][0] > 0.9 * min(reach):
             out = dataclasses.replace(out, **{key: (0.9 * min(reach), filled[key][1])})
     check_feasibility(out)
+    check_reach(out, robot)
     return out
+
+
+def check_reach(task: Task, robot: Robot) -> None:
+    """Reject a goal height the legs cannot reach (sound: with a foot on a surface at the end, the base is at most
+    :attr:`Robot.reach` above the highest surface). Without it such a goal costs IPOPT its iteration limit."""
+    z = task.goal.get("z")
+    if z is None or not any(task.contacts[-1]):
+        return
+    top = max([0.0] + [b.top_max for b in task.terrain.boxes])
+    if z[0] > top + robot.reach:
+        raise TaskError("goal.z", f"z >= {z[0]:g} m is out of reach: with a foot down the base is at most "
+                        f"{top + robot.reach:.2f} m high (the legs reach {robot.reach:.2f} m from the base, the "
+                        f"highest surface is at {top:.2f} m)")  # fmt: skip
 
 
 def _longest_phases(task: Task) -> list[float]:
