@@ -161,16 +161,14 @@ class Trajectory:
                 f = lam[k][i]
                 if tilted:
                     f = self.terrain.surface_frame(p[j, 0], p[j, 1]).T @ f
-                mu_j = self.terrain.friction_of(self.terrain.surface(p[j, 0], p[j, 1]), mu)  # what it stands on
+                mu_j = float(self.terrain.friction_at(p[j, 0], p[j, 1], mu))  # of the surface it stands on
                 margin = min(margin, float(friction.margin(f, mu_j)))
         stance_dense = dense["contact"]
         forces = dense["forces"]
         if tilted:
             frames = self.terrain.surface_frame(P_dense[..., 0], P_dense[..., 1])
             forces = np.einsum("nfji,nfj->nfi", frames, forces)
-        mu_dense = mu if self.terrain.flat and self.terrain.friction is None else self.terrain.friction_at(
-            P_dense[..., 0], P_dense[..., 1], mu)  # fmt: skip
-        m_dense = friction.margin(forces, mu_dense)
+        m_dense = friction.margin(forces, self.terrain.friction_at(P_dense[..., 0], P_dense[..., 1], mu))
         if stance_dense.any():
             margin = min(margin, float(m_dense[stance_dense].min()))
         if self.terrain.flat:

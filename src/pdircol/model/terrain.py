@@ -121,6 +121,8 @@ class Terrain:
     def friction_at(self, px, py, default: float) -> np.ndarray:
         """The friction coefficient of the surface under each point (``default`` where there is none)."""
         px, py = np.broadcast_arrays(np.asarray(px, dtype=float), np.asarray(py, dtype=float))
+        if all(b.friction is None for b in self.boxes):  # one coefficient everywhere: no point lookups
+            return np.full(px.shape, self.friction_of(-1, default))
         out = np.empty(px.shape)
         for idx in np.ndindex(px.shape):
             out[idx] = self.friction_of(self.surface(float(px[idx]), float(py[idx])), default)

@@ -113,6 +113,12 @@ def knot_surfaces(layout: Layout, footholds: dict):
     return offset, slope
 
 
+def foothold_of(footholds: dict, j: int, p: int):
+    """The foothold (a :class:`~pdircol.model.terrain.Region`) foot ``j`` stands on in phase ``p``: that of its
+    stance run that began last at or before ``p``."""
+    return footholds[max((r for r in footholds if r[0] == j and r[1] <= p), key=lambda r: r[1])]
+
+
 def stance_friction(layout: Layout, task) -> list[np.ndarray]:
     """Per phase: the friction coefficient ``(nst,)`` of the surface under each stance foot (its assigned surface on
     terrain, the ground's on flat ground; :meth:`pdircol.model.terrain.Terrain.friction_of`)."""
@@ -122,8 +128,8 @@ def stance_friction(layout: Layout, task) -> list[np.ndarray]:
         if task.footholds is None:
             out.append(np.full(len(feet), task.terrain.friction_of(-1, task.friction)))
             continue
-        runs = [max((r for r in task.footholds if r[0] == j and r[1] <= p), key=lambda r: r[1]) for j in feet]
-        out.append(np.array([task.terrain.friction_of(task.footholds[r].surface, task.friction) for r in runs]))
+        out.append(np.array([task.terrain.friction_of(foothold_of(task.footholds, j, p).surface, task.friction)
+                             for j in feet]))  # fmt: skip
     return out
 
 

@@ -8,7 +8,7 @@ import numpy as np
 from ...model.feet import foot_radius
 from ...model.friction import smoothed_cone
 from ...model.terrain import slope_frame
-from ..footholds import knot_surfaces, neighbour_heights, stance_friction
+from ..footholds import foothold_of, knot_surfaces, neighbour_heights, stance_friction
 from ..sparse import Group, Order, int_columns
 from .base import ConstraintSet
 
@@ -107,10 +107,7 @@ def _surface_frames(layout, task) -> list:
     if task.footholds is None:
         return out
     for p, mask in enumerate(layout.contacts):
-        slopes = []
-        for j in np.flatnonzero(mask):
-            run = max((r for r in task.footholds if r[0] == j and r[1] <= p), key=lambda r: r[1])
-            slopes.append(task.footholds[run].slope)
+        slopes = [foothold_of(task.footholds, j, p).slope for j in np.flatnonzero(mask)]
         if any(slopes):
             out[p] = np.swapaxes(slope_frame(np.array(slopes)), 1, 2)
     return out
