@@ -58,7 +58,7 @@ def reference_miss(traj, k, substeps=200):
 @pytest.fixture(scope="module")
 def coarse_jump():
     """The shipped jump on a deliberately coarse first mesh, solved without refinement: cm-level errors."""
-    task = dataclasses.replace(load_task(ROOT / "tasks" / "jump_forward.toml"), knots=[3, 5, 3],
+    task = dataclasses.replace(load_task(ROOT / "tasks" / "jump_forward.toml"), knots=[4, 3, 4],
                                accuracy=Tolerance(max_rounds=0))  # fmt: skip
     return plan(task, progress=False)
 

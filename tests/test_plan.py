@@ -120,6 +120,11 @@ def test_checks_report_plans_that_break_them(jump):
     assert slid.checks(0.4)["stance_foot_drift_max"] > 4e-3
     strong = dataclasses.replace(traj, tau=2.0 * traj.tau)
     assert strong.checks(0.4)["torque_limit_ratio_max"] > 1.0
+    # joint speeds within HyQ's 12 rad/s at knots and midpoints (MidpointJointVelocity), so at 250 Hz up to the
+    # spline's small overshoot between them; twice as fast breaks it
+    assert ok["joint_velocity_limit_ratio_max"] <= 1.02
+    fast = dataclasses.replace(traj, v=2.0 * traj.v)
+    assert fast.checks(0.4)["joint_velocity_limit_ratio_max"] > 1.0
     plan = dataclasses.replace(res, trajectory=dataclasses.replace(traj, tau=1.05 * traj.tau))
     v = verify(plan)  # 5 % more torque than planned: the robot no longer reaches the next knots
     assert not v["accurate"] and v["rollout_position_error_max_m"] > res.task.accuracy.position

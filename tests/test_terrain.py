@@ -116,7 +116,8 @@ def test_start_over_a_gap_and_a_goal_without_ground_are_rejected(terrain, messag
 
 def test_flat_ground_is_bit_for_bit_what_it_was():
     """The NLP of two shipped flat tasks against values stored before terrain existed (the initial guess's torques
-    changed since, on purpose: from a quasi-static balance to the inverse dynamics of the sketched motion)."""
+    changed since, on purpose: from a quasi-static balance to the inverse dynamics of the sketched motion; the
+    midpoint joint-velocity limits came later, as the last rows: the stored rows are the ones before them)."""
     ref = np.load(ROOT / "tests" / "data" / "flat_reference.npz")
     for name in ("jump_forward", "trot"):
         _, tr = build(load_task(ROOT / "tasks" / f"{name}.toml"))
@@ -127,12 +128,17 @@ def test_flat_ground_is_bit_for_bit_what_it_was():
         y0 = ref[f"{name}_y0"]
         y = y0 + 1e-3 * np.random.default_rng(0).standard_normal(len(y0)) * (tr.lb < tr.ub)
         st = tr.constraint_structure()
-        digest = hashlib.sha1(st.rows.astype(np.int64).tobytes() + st.cols.astype(np.int64).tobytes()).hexdigest()
+        m = len(ref[f"{name}_lo"])
+        assert set(st.names[m:]) == {"joint_velocity_mid"} and "joint_velocity_mid" not in st.names[:m]
+        nnz = int(np.sum(st.rows < m))
+        assert np.all(st.rows[:nnz] < m)  # the new rows' nonzeros come last too
+        rows, cols = st.rows[:nnz], st.cols[:nnz]
+        digest = hashlib.sha1(rows.astype(np.int64).tobytes() + cols.astype(np.int64).tobytes()).hexdigest()
         assert digest == str(ref[f"{name}_structure_sha1"])
-        np.testing.assert_array_equal(st.lo, ref[f"{name}_lo"])
-        np.testing.assert_array_equal(st.hi, ref[f"{name}_hi"])
-        np.testing.assert_array_equal(tr.constraint_values(y), ref[f"{name}_g"])
-        J = tr.constraint_jacobian(y)
+        np.testing.assert_array_equal(st.lo[:m], ref[f"{name}_lo"])
+        np.testing.assert_array_equal(st.hi[:m], ref[f"{name}_hi"])
+        np.testing.assert_array_equal(tr.constraint_values(y)[:m], ref[f"{name}_g"])
+        J = tr.constraint_jacobian(y)[:nnz]
         np.testing.assert_array_equal([np.linalg.norm(J), np.abs(J).sum(), np.abs(J).max()],
                                       ref[f"{name}_jacobian_norms"])  # fmt: skip
 

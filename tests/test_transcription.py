@@ -66,7 +66,7 @@ def test_jacobian_and_gradient_match_finite_differences():
     _fd_check(dataclasses.replace(small_task(), equilibrium=True),
               {"defect", "impact", "guard", "friction_knot", "friction_mid", "liftoff_force", "stance_speed",
                "stance_drift", "penetration", "touchdown_speed", "phase_duration", "swing_height", "impulse_bound",
-               "q_continuity", "v_continuity", "total_time", "final_equilibrium"})  # fmt: skip
+               "q_continuity", "v_continuity", "total_time", "final_equilibrium", "joint_velocity_mid"})  # fmt: skip
 
 
 def test_uniform_steps_and_torque_rate_match_finite_differences():

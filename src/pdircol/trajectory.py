@@ -186,6 +186,8 @@ class Trajectory:
             "penetration_max_dense": max(pen_dense, 0.0),
             "torque_abs_max": float(np.abs(self.tau).max()),
             "torque_limit_ratio_max": float(np.max(np.abs(self.tau) / r.tau_limit)),
+            "joint_velocity_limit_ratio_max": float(max(np.max(np.abs(self.v[:, 6:]) / r.v_limit),
+                                                        np.max(np.abs(dense["v"][:, 6:]) / r.v_limit))),
         }
 
     def _terrain_checks(self, P_knots: np.ndarray, P_dense: np.ndarray, contact_dense: np.ndarray):

@@ -34,6 +34,7 @@ class Order(IntEnum):
     PHASE_DURATION = 10
     GOAL = 11
     FOOTHOLD = 12
+    STATE_LIMIT = 13
     USER = 20
 
 

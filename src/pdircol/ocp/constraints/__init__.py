@@ -15,6 +15,7 @@ from .boundaries import (
 from .contact import FrictionCone, Penetration, StanceDrift, StanceSpeed, SwingHeight
 from .dynamics import CollocationDefects
 from .goal import FinalEquilibrium
+from .limits import MidpointJointVelocity
 from .terrain import FootholdRegions
 from .timing import PhaseDuration, TotalTime, UniformSteps
 
@@ -25,11 +26,13 @@ def paper_constraints() -> list[ConstraintSet]:
         CollocationDefects(), PositionContinuity(), ImpactVelocity(), ImpulseBound(), LandingGuard(),
         LiftoffForce(), TouchdownSpeed(), FrictionCone(), Penetration(), StanceDrift(), StanceSpeed(),
         SwingHeight(), TotalTime(), UniformSteps(), PhaseDuration(), FinalEquilibrium(), FootholdRegions(),
+        MidpointJointVelocity(),
     ]  # fmt: skip
 
 
 __all__ = [
     "CollocationDefects", "ConstraintSet", "FinalEquilibrium", "FootholdRegions", "FrictionCone", "ImpactVelocity",
-    "ImpulseBound", "LandingGuard", "LiftoffForce", "Penetration", "PhaseDuration", "PositionContinuity", "StanceDrift",
-    "StanceSpeed", "SwingHeight", "TotalTime", "TouchdownSpeed", "UniformSteps", "paper_constraints",
+    "ImpulseBound", "LandingGuard", "LiftoffForce", "MidpointJointVelocity", "Penetration", "PhaseDuration",
+    "PositionContinuity", "StanceDrift", "StanceSpeed", "SwingHeight", "TotalTime", "TouchdownSpeed", "UniformSteps",
+    "paper_constraints",
 ]  # fmt: skip
