@@ -102,7 +102,7 @@ def test_coarse_task_refines_to_the_tolerance(coarse_jump):
 
 def test_unmet_tolerance_ends_inaccurate_with_exit_1(tmp_path):
     text = (ROOT / "tasks" / "jump_forward.toml").read_text().replace(
-        'contacts = ["1111", "0000", "1111"]', 'contacts = ["1111", "0000", "1111"]\nnodes = [3, 5, 3]'
+        'contacts = ["1111", "0000", "1111"]', 'contacts = ["1111", "0000", "1111"]\nnodes = [4, 3, 4]'
     ) + "\n[accuracy]\nmax_rounds = 0\n"
     path = tmp_path / "coarse.toml"
     path.write_text(text)

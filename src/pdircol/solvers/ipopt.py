@@ -33,6 +33,12 @@ DEFAULT_OPTIONS = {
     "limited_memory_max_history": 6,
     "limited_memory_aug_solver": "extended",
     "mu_strategy": "adaptive",
+    # The adaptive barrier rose to mu ~ 6 on far-from-feasible starts (the objective is zero) while the duals grew to
+    # 1e9 and the steps shrank to 1e-4 for hundreds of iterations (jump_forward_05: 359). Capped at 1, measured over
+    # the 24 shipped and 26 minimal tasks (all accurate either way): mean iterations 107.5 -> 99.1 and 67.3 -> 50.2,
+    # the minimal set's worst solve 8.7 -> 4.8 s; the trot takes 27 iterations from each of 10 perturbed starts.
+    # Caps of 3, 0.3 and 0.1: 91.8 / 61.7, 113.7 / 52.4, 118.7 / 56.2.
+    "mu_max": 1.0,
     "linear_solver": "mumps",
     "print_level": 0,
     "sb": "yes",
