@@ -23,7 +23,7 @@ DEFAULT_OPTIONS = {
     "constr_viol_tol": 1e-8,
     "acceptable_tol": 1e-4,
     "acceptable_constr_viol_tol": 1e-7,
-    # Per solve (refinement round). Every shipped, minimal and terrain task converges in at most 572 iterations over
+    # Per solve (refinement round). Every shipped, minimal and terrain task converges in at most 452 iterations over
     # all its rounds; at 3000 a jump to an unreachable goal (x >= 5 m) took 44 s to report failure, at 1000 15 s.
     "max_iter": 1000,
     "hessian_approximation": "limited-memory",
