@@ -160,3 +160,28 @@ def test_bad_option_or_file(argv, expect, dirs, capsys):
     for key in ("GOOD", "CORRUPT", "EMPTY", "FILE"):
         argv = [a.replace(key, str(dirs[key])) if a.startswith(key) else a for a in argv]
     _one_line_exit_2(argv, expect, capsys, dirs["GOOD"])
+
+
+def test_a_first_mesh_beyond_the_memory_is_refused(dirs, capsys, tmp_path, monkeypatch):
+    """The memory estimate (ocp.budget) runs before the NLP is built: a machine with 0.5 GB free refuses 1500 nodes."""
+    from pdircol.ocp import budget
+
+    assert budget.solve_memory(36, 12, 1500) > 1.3e9  # HyQ: 185 B per Jacobian nonzero, ~5.8k nonzeros per interval
+    monkeypatch.setattr(budget, "available_memory", lambda: 0.5e9)
+    path = tmp_path / "big.toml"
+    path.write_text(sub(CONTACTS, CONTACTS + "\nnodes = 1500"))
+    _one_line_exit_2(["plan", path, "--out", dirs["GOOD"], "-q"], "phases.nodes: 1500 nodes needing about", capsys,
+                     dirs["GOOD"])  # fmt: skip
+
+
+def test_refinement_stops_before_a_mesh_beyond_the_maximum(monkeypatch):
+    """A refinement round that would pass MAX_NODES is not built: the plan ends inaccurate, its rounds so far kept."""
+    import dataclasses
+
+    from pdircol import load_task, plan
+    from pdircol.ocp import budget
+
+    monkeypatch.setattr(budget, "MAX_NODES", 10)
+    task = dataclasses.replace(load_task(TASK), knots=[4, 3, 4])  # 9 nodes, cm-level errors
+    p = plan(task, progress=False)
+    assert p.status == "inaccurate" and len(p.report["refinement"]) == 1 and p.mesh.n_instants == 9

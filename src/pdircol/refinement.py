@@ -14,6 +14,7 @@ import numpy as np
 
 from .accuracy import IntervalErrors, rollout_errors, terrain_penetration
 from .model.robot import Robot
+from .ocp.budget import mesh_too_large
 from .ocp.mesh import refine
 from .ocp.task import Task
 from .ocp.transcription import Transcription
@@ -92,6 +93,12 @@ def solve_accurately(task: Task, robot: Robot, tr: Transcription, y0, options: d
             break
         t_build = time.perf_counter()
         mesh, y_next = refine(tr.mesh, tr.layout, res.y, tr.state_rates(res.y), ratio, task.uniform_dt)
+        too_large = mesh_too_large(mesh, tr.layout.nx, tr.layout.nu)
+        if too_large is not None:
+            if progress:
+                print(f"pdircol: no more refinement rounds: the next mesh would have {too_large}", file=sys.stderr,
+                      flush=True)  # fmt: skip
+            break
         split = int(np.sum(ratio > 1.0))
         tr_next = tr.with_mesh(mesh)
         res_next = solve(tr_next, y0=y_next, options=until_deadline(REFINE_START_OPTIONS | options),

@@ -33,6 +33,7 @@ from ..errors import TaskError
 from ..model.coordinates import to_pinocchio
 from ..model.friction import DEFAULT_FRICTION, min_normal_force
 from ..model.robot import Robot
+from .budget import check_first_mesh
 from .footholds import start_pose
 from .task import Task, check_feasibility
 
@@ -83,6 +84,7 @@ def resolve(task: Task, robot: Robot) -> Task:
     check_feasibility(out)
     check_reach(out, robot)
     check_planted_feet(out, robot)
+    check_first_mesh(out, 2 * robot.nv, robot.nu)
     return out
 
 
