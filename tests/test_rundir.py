@@ -80,11 +80,12 @@ def test_a_new_plan_clears_what_an_older_one_left(jump_plan, tmp_path):
     assert (d / "trajectory.npz").is_file() and (d / "report.json").is_file()
 
 
-def test_a_save_that_fails_between_its_files_is_detected_not_mixed(jump_plan, tmp_path, monkeypatch):
+def test_a_save_that_fails_changes_nothing_and_a_mixed_directory_is_detected(jump_plan, tmp_path, monkeypatch):
     plan, out = jump_plan
     d = tmp_path / "run"
     plan.save(d)
-    old_report = (d / rundir.REPORT).read_text()
+    (d / "track.json").write_text("{}")  # the older plan's track
+    before = {p.name: p.read_bytes() for p in d.iterdir()}
     assert rundir.read_plan(d).save_id == rundir.read_report(d)["save_id"]
 
     def disk_full(*args, **kwargs):
@@ -94,7 +95,9 @@ def test_a_save_that_fails_between_its_files_is_detected_not_mixed(jump_plan, tm
     with pytest.raises(OSError):
         plan.save(d)
     monkeypatch.undo()
-    assert (d / rundir.REPORT).read_text() == old_report  # the old report is intact, the plan is new
+    assert {p.name: p.read_bytes() for p in d.iterdir()} == before  # the new plan was staged, never renamed in
+    # a save cut between its renames (a crash) leaves files of two saves: the readers say so
+    plan.trajectory.save(d, plan.dense, robot_spec=plan.task.robot, mesh=plan.mesh, save_id="cut")
     with pytest.raises(PdircolError, match="from another save than trajectory.npz"):
         rundir.read_report(d)
     proc = subprocess.run([sys.executable, "-m", "pdircol.cli", "plot", str(d)], capture_output=True, text=True)
@@ -184,3 +187,27 @@ def test_two_plans_saved_into_one_directory_at_once_are_not_mixed(tmp_path):
     procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE) for _ in range(2)]
     assert [p.wait(timeout=120) for p in procs] == [0, 0]
     assert rundir.read_plan(d).save_id == rundir.read_report(d)["save_id"]
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="RLIMIT_FSIZE write faults")
+def test_a_real_write_fault_is_one_line_and_leaves_the_older_plan(jump_plan, tmp_path):
+    """A file-size limit (the kernel refuses writes past 100 kB, as on a full disk): exit 2, one line naming the
+    file, the converged plan and its track in --out byte for byte as they were, no temporary file left."""
+    import resource
+    import signal
+
+    d = tmp_path / "run"
+    shutil.copytree(jump_plan[1], d)
+    (d / "track.json").write_text("{}")
+    before = {p.name: p.read_bytes() for p in d.iterdir() if p.is_file()}
+
+    def limit():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (100_000, 100_000))
+
+    cmd = [sys.executable, "-m", "pdircol.cli", "plan", str(ROOT / "tasks" / "jump_forward.toml"), "--out", str(d),
+           "-q", "--force"]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, preexec_fn=limit, timeout=300)
+    err = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert proc.returncode == 2 and len(err) == 1 and "cannot write it (File too large)" in err[0], proc.stderr
+    assert {p.name: p.read_bytes() for p in d.iterdir() if p.is_file()} == before

@@ -38,6 +38,7 @@ from .rundir import (
     interrupted_dir,
     locked,
     new_save_id,
+    one_save,
     plan_file,
     read_plan,
     write_json,
@@ -103,10 +104,11 @@ class Plan:
         """Write ``report.json``, ``trajectory.npz`` and ``trajectory.csv`` into the directory ``out``."""
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
-        clear_derived(out)  # an older plan's track, plots and video no longer match
         sid = new_save_id()  # the report and the plan of this save name each other
-        self.trajectory.save(out, self.dense, robot_spec=self.task.robot, mesh=self.mesh, save_id=sid)
-        write_json(out / REPORT, self.report | {"save_id": sid})
+        with one_save():  # all three or none (a failed write leaves the directory as it was)
+            self.trajectory.save(out, self.dense, robot_spec=self.task.robot, mesh=self.mesh, save_id=sid)
+            write_json(out / REPORT, self.report | {"save_id": sid})
+        clear_derived(out)  # an older plan's track, plots and video no longer match
         return out
 
 

@@ -2,9 +2,10 @@
 
 ``DIR/report.json`` (the plan's report), ``DIR/trajectory.npz`` and ``DIR/trajectory.csv`` (the plan),
 ``DIR/track.json`` and ``DIR/track.npz`` (a MuJoCo run of it). Every file is written to a temporary name and
-renamed into place, so a reader never sees half a file. The files of one save share a ``save_id``
-(:func:`new_save_id`): a save that failed between two files leaves a report, a plan or a track of different saves,
-and the readers say so instead of mixing them. Every reader checks that what it needs is there and finite, and a
+renamed into place, so a reader never sees half a file; the files of one save (:func:`one_save`) are renamed
+together once all are written, so a failed write changes nothing. The files of one save share a ``save_id``
+(:func:`new_save_id`): a save cut between its renames leaves a report, a plan or a track of different saves, and
+the readers say so instead of mixing them. Every reader checks that what it needs is there and finite, and a
 bad file is one line naming it and what is wrong (:class:`~pdircol.errors.PdircolError`, exit 2).
 """
 
@@ -161,17 +162,45 @@ def read_report(run_dir) -> dict | None:
     return report
 
 
+_staged: list | None = None  # inside one_save(): the (temporary, final) paths written so far
+
+
 def _atomic(path: Path, write) -> None:
-    """``write(file)`` into a temporary file beside ``path``, then rename it into place."""
+    """``write(file)`` into a temporary file beside ``path``, then rename it into place (inside :func:`one_save`:
+    at its end, with the save's other files). A failed write (disk full) is one line naming the file."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         with open(tmp, "wb") as f:
             write(f)
-        os.replace(tmp, path)
+        if _staged is not None:
+            _staged.append((tmp, path))
+            tmp = None
+        else:
+            os.replace(tmp, path)
+    except OSError as exc:
+        raise PdircolError(f"{path}: cannot write it ({exc.strerror or exc}); free space there or choose another "
+                           "output directory (nothing there was changed)") from None  # fmt: skip
     finally:
-        if tmp.exists():
+        if tmp is not None and tmp.exists():
             tmp.unlink()
+
+
+@contextlib.contextmanager
+def one_save():
+    """The files written inside go to temporary names and are renamed into place together at the end, so a write
+    that fails (disk full, a file too large) leaves every file of the directory as it was."""
+    global _staged
+    outer, _staged = _staged, []
+    try:
+        yield
+        for tmp, path in _staged:
+            os.replace(tmp, path)
+    finally:
+        for tmp, _ in _staged:
+            if tmp.exists():
+                tmp.unlink()
+        _staged = outer
 
 
 @contextlib.contextmanager

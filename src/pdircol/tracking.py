@@ -33,8 +33,9 @@ def track(source, opts: TrackOptions | None = None, progress: bool = True, plot:
     metrics["plan"] = str(plan.path)
     metrics["plan_duration_s"] = ref.duration
     ids = {"plan_save_id": plan.save_id} if plan.save_id else {}  # which plan this track is of
-    rundir.write_json(d / rundir.TRACK_REPORT, metrics | ids)
-    save_log(d / rundir.TRACK_LOG, log, ids)
+    with rundir.one_save():  # track.json and track.npz together, or neither
+        rundir.write_json(d / rundir.TRACK_REPORT, metrics | ids)
+        save_log(d / rundir.TRACK_LOG, log, ids)
     if plot:
         from .viz.plots import plot_tracking
 
