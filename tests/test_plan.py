@@ -95,6 +95,22 @@ def test_warm_start_from_own_solution_is_fast(jump, tmp_path):
     assert again.solve.iterations <= max(10, res.solve.iterations // 2)
 
 
+def test_a_plan_moved_with_its_start_is_a_plan(jump):
+    """Flat ground: a re-plan from a start 3 cm ahead and turned 5 deg (goal moved alike, y free) starts from the
+    previous plan moved rigidly with its start, which solves it exactly (0 iterations), and agrees with it."""
+    res, _ = jump
+    goal = {**res.task.goal, "x": (0.2 + 0.03 * np.cos(np.radians(5.0)) - 1e-3, np.inf), "yaw_deg": (5.0, 5.0)}
+    goal.pop("y")
+    moved = dataclasses.replace(res.task, start=(0.03, 0.0, 5.0), goal=goal)
+    again = plan(moved, warm_start=res, progress=False)
+    assert again.ok and again.solve.iterations == 0
+    c, s = np.cos(np.radians(5.0)), np.sin(np.radians(5.0))
+    xy = res.trajectory.q[-1, :2]
+    np.testing.assert_allclose(again.trajectory.q[-1, :2], [0.03 + c * xy[0] - s * xy[1], s * xy[0] + c * xy[1]],
+                               atol=1e-9)  # fmt: skip
+    np.testing.assert_allclose(again.trajectory.q[:, 7:], res.trajectory.q[:, 7:], atol=1e-12)
+
+
 def test_cli_plan_prints_progress(tmp_path):
     task = ROOT / "tasks" / "jump_forward.toml"
     proc = subprocess.run(

@@ -25,7 +25,7 @@ from .errors import TaskError
 from .model.coordinates import base_rpy, from_pinocchio
 from .model.robot import Robot, load_robot
 from .ocp.defaults import limits_used, resolve
-from .ocp.footholds import footholds_report
+from .ocp.footholds import footholds_report, start_pose
 from .ocp.mesh import Mesh
 from .ocp.task import Task
 from .ocp.transcription import Transcription
@@ -145,7 +145,10 @@ def start_from(task: Task, robot: Robot, start) -> tuple[Mesh | None, np.ndarray
     task = resolve(task, robot)
     if isinstance(start, Plan):
         if start.robot.nq == robot.nq and list(start.task.contacts) == list(task.contacts):
-            return start.mesh, start.solve.y.copy()
+            y = start.solve.y.copy()
+            if start.task.terrain.flat:
+                _follow_start(y[: sum(start.mesh.knots) * (2 * robot.nv + robot.nu)], task, robot)
+            return start.mesh, y
         z = {"t": start.trajectory.t, "q": start.trajectory.q, "v": start.trajectory.v, "tau": start.trajectory.tau,
              "phase": start.trajectory.phase}  # fmt: skip
         path, files = "the given plan", ()
@@ -174,6 +177,8 @@ def start_from(task: Task, robot: Robot, start) -> tuple[Mesh | None, np.ndarray
         # keep the unwrapped yaw continuous (from_pinocchio wraps into (-pi, pi])
         S = y[: len(t_old) * (2 * robot.nv + robot.nu)].reshape(len(t_old), -1)
         S[:, 5] = np.unwrap(S[:, 5])
+        if isinstance(start, Plan) and start.task.terrain.flat or not isinstance(start, Plan) and f.terrain.flat:
+            _follow_start(S.ravel(), task, robot)
         return mesh, y
     tr = Transcription(task, robot)
     y = tr.initial_guess()
@@ -296,6 +301,27 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
                 target = Path(out)
             result.saved_to = result.save(target)
     return result
+
+
+def _follow_start(W, task: Task, robot: Robot) -> None:
+    """Move a previous plan's knots ``W`` (flattened ``[s, v, tau]`` rows, in place) rigidly in the plane with its
+    start: on flat ground without terrain the dynamics, contacts and constraints are invariant to a horizontal
+    translation and a turn about z (base velocities are in the base frame), so the moved plan is a plan from the
+    new start, exactly (the re-plan case of a shifted start). Nothing moves on terrain or when the starts agree."""
+    if not task.terrain.flat:
+        return
+    nw = 2 * robot.nv + robot.nu
+    K = len(W) // nw
+    S = W.reshape(K, nw)
+    new = start_pose(task, robot)
+    d_yaw = new[5] - S[0, 5]
+    if np.allclose(S[0, :2], new[:2], atol=0.0, rtol=0.0) and d_yaw == 0.0:
+        return
+    c, s = math.cos(d_yaw), math.sin(d_yaw)
+    rel = S[:, :2] - S[0, :2]
+    S[:, 0] = new[0] + c * rel[:, 0] - s * rel[:, 1]
+    S[:, 1] = new[1] + s * rel[:, 0] + c * rel[:, 1]
+    S[:, 5] += d_yaw
 
 
 def verify_trajectory(traj: Trajectory, mu: float, dense: dict | None = None,
