@@ -220,10 +220,10 @@ def summary_line(rep: dict, out) -> str:
 
 def _check_finished(run_dir, force: bool) -> None:
     """Refuse (exit 2) a plan that did not converge or is not accurate, unless ``force`` (then one line says so)."""
-    from .rundir import plan_file, read_report
+    from .rundir import finished, plan_file, read_report
 
     rep = read_report(plan_file(run_dir).parent) or {}
-    if rep and not (rep.get("converged") and rep.get("accurate", True)):
+    if rep and not finished(rep):
         if not force:
             raise PdircolError(f"{run_dir}: this plan is '{rep.get('status')}' (not a converged, accurate plan); "
                                "plan it again, or add --force to use it anyway")  # fmt: skip

@@ -146,15 +146,14 @@ def start_from(task: Task, robot: Robot, start) -> tuple[Mesh | None, np.ndarray
     if isinstance(start, Plan):
         if start.robot.nq == robot.nq and list(start.task.contacts) == list(task.contacts):
             y = start.solve.y.copy()
-            if start.task.terrain.flat:
-                _follow_start(y[: sum(start.mesh.knots) * (2 * robot.nv + robot.nu)], task, robot)
+            _follow_start(y[: sum(start.mesh.knots) * (2 * robot.nv + robot.nu)], task, robot, start.task.terrain)
             return start.mesh, y
         z = {"t": start.trajectory.t, "q": start.trajectory.q, "v": start.trajectory.v, "tau": start.trajectory.tau,
              "phase": start.trajectory.phase}  # fmt: skip
-        path, files = "the given plan", ()
+        path, files, terrain = "the given plan", (), start.task.terrain
     else:
         f = read_plan(start)
-        path = f.path
+        path, terrain = f.path, f.terrain
         z = dict(f.knots)
         if f.mesh_dt is not None:
             z["mesh_dt_lo"], z["mesh_dt_hi"] = f.mesh_dt
@@ -177,8 +176,7 @@ def start_from(task: Task, robot: Robot, start) -> tuple[Mesh | None, np.ndarray
         # keep the unwrapped yaw continuous (from_pinocchio wraps into (-pi, pi])
         S = y[: len(t_old) * (2 * robot.nv + robot.nu)].reshape(len(t_old), -1)
         S[:, 5] = np.unwrap(S[:, 5])
-        if isinstance(start, Plan) and start.task.terrain.flat or not isinstance(start, Plan) and f.terrain.flat:
-            _follow_start(S.ravel(), task, robot)
+        _follow_start(S.ravel(), task, robot, terrain)
         return mesh, y
     tr = Transcription(task, robot)
     y = tr.initial_guess()
@@ -303,19 +301,19 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
     return result
 
 
-def _follow_start(W, task: Task, robot: Robot) -> None:
+def _follow_start(W, task: Task, robot: Robot, old_terrain) -> None:
     """Move a previous plan's knots ``W`` (flattened ``[s, v, tau]`` rows, in place) rigidly in the plane with its
     start: on flat ground without terrain the dynamics, contacts and constraints are invariant to a horizontal
     translation and a turn about z (base velocities are in the base frame), so the moved plan is a plan from the
-    new start, exactly (the re-plan case of a shifted start). Nothing moves on terrain or when the starts agree."""
-    if not task.terrain.flat:
+    new start, exactly (the re-plan case of a shifted start). Nothing moves when the plan or the task has terrain,
+    or when the starts agree."""
+    if not (task.terrain.flat and old_terrain.flat):
         return
     nw = 2 * robot.nv + robot.nu
-    K = len(W) // nw
-    S = W.reshape(K, nw)
+    S = W.reshape(-1, nw)
     new = start_pose(task, robot)
     d_yaw = new[5] - S[0, 5]
-    if np.allclose(S[0, :2], new[:2], atol=0.0, rtol=0.0) and d_yaw == 0.0:
+    if np.array_equal(S[0, :2], new[:2]) and d_yaw == 0.0:
         return
     c, s = math.cos(d_yaw), math.sin(d_yaw)
     rel = S[:, :2] - S[0, :2]

@@ -297,13 +297,18 @@ def failed_dir(out) -> Path:
     return out.with_name(out.name + ".failed")
 
 
+def finished(report: dict) -> bool:
+    """Whether a plan's ``report.json`` is that of a converged, accurate plan (reports written before accuracy
+    was recorded count as accurate)."""
+    return bool(report.get("converged") and report.get("accurate", True) and not report.get("interrupted"))
+
+
 def holds_good_plan(out) -> bool:
     """Whether the directory ``out`` holds a converged, accurate plan (its report and trajectory of one save)."""
     out = Path(out)
     if not (out / REPORT).is_file() or not (out / PLAN).is_file():
         return False
     try:
-        rep = read_report(out) or {}
+        return finished(read_report(out) or {})
     except PdircolError:  # unreadable, or a report of another save than the trajectory: nothing worth keeping
         return False
-    return bool(rep.get("converged") and rep.get("accurate", True) and not rep.get("interrupted"))

@@ -108,7 +108,7 @@ class Terrain:
     friction: float | None = None
 
     # friction -------------------------------------------------------------------------------------
-    def friction_of(self, surface: int | None, default: float) -> float:
+    def friction_of(self, surface: int | None, default: float | None) -> float | None:
         """The friction coefficient of ``surface`` (a box's index, -1 the ground): the box's own, else the
         terrain's, else ``default`` (the task's ``limits.friction``)."""
         own = self.boxes[surface].friction if surface is not None and surface >= 0 else None

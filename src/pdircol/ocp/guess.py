@@ -213,19 +213,17 @@ def sketch(layout: Layout, robot: Robot, s_goal: np.ndarray, swing_height: float
     S[0] = s_stand
     Q = [to_pinocchio(s) for s in S]
     V = np.zeros((layout.n_knots, layout.nv))
-    for k in range(1, layout.n_knots - 1):
-        a, b = _neighbours(kt, k)
-        if kt[b] > kt[a]:
-            V[k] = pin.difference(r.model, Q[a], Q[b]) / (kt[b] - kt[a])
+    inner = [(k, *_neighbours(kt, k)) for k in range(1, layout.n_knots - 1)]
+    inner = [(k, a, b) for k, a, b in inner if kt[b] > kt[a]]
+    for k, a, b in inner:
+        V[k] = pin.difference(r.model, Q[a], Q[b]) / (kt[b] - kt[a])
     # accelerations by the same differences: the torques (with least-squares contact forces) explain the sketched
     # motion, not only gravity. The defects' sum at the start about halves on jumps and walks; over the 24 shipped
     # and 26 minimal tasks (with the refinement's error-based growth bound, ocp.mesh.growth) mean iterations
     # 152 -> 128 and 84 -> 67, all accurate.
     A = np.zeros((layout.n_knots, layout.nv))
-    for k in range(1, layout.n_knots - 1):
-        a, b = _neighbours(kt, k)
-        if kt[b] > kt[a]:
-            A[k] = (V[b] - V[a]) / (kt[b] - kt[a])
+    for k, a, b in inner:
+        A[k] = (V[b] - V[a]) / (kt[b] - kt[a])
     U = np.empty((layout.n_knots, layout.nu))
     lim = 0.95 * r.tau_limit
     for k in range(layout.n_knots):

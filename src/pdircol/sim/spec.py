@@ -4,7 +4,6 @@ with Pinocchio's inertias, torque actuators, the foot contact spheres, the floor
 
 from __future__ import annotations
 
-import math
 import os
 import re
 import warnings
@@ -239,8 +238,8 @@ def _add_floor(spec, floor_z: float, contact: dict, terrain: Terrain = FLAT) -> 
     def world(surface):
         """The geom parameters of a surface: the feet's, or its own friction where the task gives one (priority 1:
         MuJoCo then uses this geom's friction for its contacts, not the larger of the two)."""
-        mu = terrain.friction_of(surface, math.nan)
-        if math.isnan(mu):
+        mu = terrain.friction_of(surface, None)
+        if mu is None:
             return base
         return base | {"friction": np.array([mu, 0.005, 0.0001]), "priority": 1}
 
