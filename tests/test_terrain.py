@@ -189,6 +189,57 @@ def test_start_pose_moves_the_robot_and_stands_it_on_the_surface_under_it():
         parse_task({**doc, "start": {"yaw_deg": "north"}})
 
 
+def test_start_on_a_ramp_stands_tilted_with_it_and_the_guess_keeps_its_height():
+    """On a ramp the standing pose tilts with the plane (joints unchanged, base over the requested x, y, yaw
+    kept): every foot on the ramp; the guess's base stays at standing height over its feet (not raised twice)."""
+    import pinocchio as pin
+
+    from pdircol.model.coordinates import to_pinocchio
+
+    rise = 3.0 * np.tan(np.radians(12.0))
+    doc = _doc(ramps=[{"x": [-1.5, 1.5], "y": [-1.5, 1.5], "z": [0.0, rise]}])
+    doc["start"] = {"x": 0.1, "y": 0.2, "yaw_deg": 30.0}
+    robot, tr = build(parse_task(doc))
+    s0 = tr.lb[tr.layout.s_idx(0)]
+    q0 = to_pinocchio(s0)
+    feet = robot.foot_positions(q0)
+    terrain = tr.task.terrain
+    np.testing.assert_allclose(feet[:, 2], terrain.height(feet[:, 0], feet[:, 1]), atol=1e-9)
+    assert s0[0] == pytest.approx(0.1) and s0[1] == pytest.approx(0.2)
+    np.testing.assert_array_equal(s0[6:], robot.q_stand[7:])
+    normal = pin.Quaternion(q0[3:7]).toRotationMatrix()[:, 2]
+    np.testing.assert_allclose(normal, terrain.surface_frame(0.1, 0.2)[:, 2], atol=1e-12)  # base z = the normal
+    heading = pin.Quaternion(q0[3:7]).toRotationMatrix()[:, 0]
+    assert np.degrees(np.arctan2(heading[1], heading[0])) == pytest.approx(30.0, abs=1e-9)
+    S = tr.split(tr.initial_guess())[0]
+    lifted = S[:, 2] - terrain.height(S[:, 0], S[:, 1])
+    assert np.all(np.abs(lifted - lifted[0]) < 0.05)  # no knot raised by the ramp's height again (0.17 here)
+
+
+@pytest.mark.parametrize("ramp, message", [
+    ({"x": [0.0, 1.5], "z": [0.0, 0.3]}, "surfaces of different heights or slopes"),  # front feet on it only
+    ({"x": [-1.0, 0.43], "z": [0.0, 0.25]}, "[lr]f_foot .* off its plane"),  # tilted, the front feet pass its top
+])  # fmt: skip
+def test_a_start_across_a_ramps_edge_is_rejected(ramp, message):
+    with pytest.raises(TaskError, match=message) as exc:
+        build(parse_task(_doc(ramps=[{"y": [-1.0, 1.0], **ramp}])))
+    assert exc.value.field == "terrain"
+
+
+@pytest.mark.slow
+def test_a_trot_from_a_ramp_is_accurate_and_stays_on_it():
+    doc = _doc(ramps=[{"x": [-1.0, 2.0], "y": [-1.0, 1.0], "z": [0.0, 0.529]}])  # 10 deg
+    doc["phases"] = {"contacts": ["1111", "1001", "0110", "1001", "0110", "1111"]}
+    doc["goal"] = {"x": [0.3, np.inf], "y": 0.0, "yaw_deg": 0.0}
+    from pdircol.planner import plan
+
+    p = plan(parse_task(doc), progress=False)
+    assert p.ok
+    c = p.report["checks"]
+    assert c["foot_on_surface_error_max_m"] <= 1e-3
+    assert c["penetration_max"] <= 2e-4 and c["penetration_max_dense"] <= 2e-4
+
+
 def test_friction_per_surface_reaches_the_cones_the_checks_and_the_simulator():
     import mujoco
 

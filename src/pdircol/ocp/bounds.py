@@ -10,6 +10,7 @@ import numpy as np
 from ..model.coordinates import from_pinocchio
 from ..model.projected import constraint_jacobian
 from ..model.robot import Robot
+from .footholds import goal_attitude
 from .layout import Layout
 from .task import GOAL_KEYS, Task
 
@@ -65,4 +66,7 @@ class Bounds:
                 lo[sf[i]] = max(lo[sf[i]], a)
                 hi[sf[i]] = min(hi[sf[i]], b)
         self.lo, self.hi = lo, hi
-        self.goal_target = np.clip(s_stand, lo[sf], hi[sf])
+        target = np.clip(s_stand, lo[sf], hi[sf])
+        if not task.terrain.flat:
+            target = np.clip(goal_attitude(task.terrain, robot, target), lo[sf], hi[sf])
+        self.goal_target = target

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pinocchio as pin
 
 from ..errors import TaskError
 from ..model.coordinates import from_pinocchio, to_pinocchio
@@ -38,40 +39,81 @@ def stance_runs(contacts) -> list[tuple[int, int, int]]:
 
 
 def start_pose(task, robot) -> np.ndarray:
-    """The start in optimizer coordinates: the standing pose moved to ``task.start`` (x, y, yaw) and raised onto
-    the surface under its feet (:func:`start_height`)."""
+    """The start in optimizer coordinates: the standing pose moved to ``task.start`` (x, y, yaw) and put onto the
+    surface under its feet (:func:`onto_plane` of :func:`plane_under`; a :class:`TaskError` if there is none)."""
     s = from_pinocchio(robot.q_stand)
-    moved = any(task.start)
-    if moved:
+    if any(task.start):
         s[0] += task.start[0]
         s[1] += task.start[1]
         s[5] += math.radians(task.start[2])
     if not task.terrain.flat:
-        h = start_height(task.terrain, robot, to_pinocchio(s) if moved else robot.q_stand)
-        if h:
-            s[2] += h
+        plane = plane_under(task.terrain, robot, s)
+        if isinstance(plane, str):
+            raise TaskError("terrain", f"the robot starts standing, but {plane}; move the terrain or [start]")
+        s = onto_plane(task.terrain, robot, s, *plane)
     return s
 
 
-def start_height(terrain: Terrain, robot, q=None) -> float:
-    """The height of the one surface the robot stands on at the start (configuration ``q``, default standing at the
-    origin): every foot on a surface, all at the same height (else a :class:`TaskError`)."""
-    P = robot.foot_positions(robot.q_stand if q is None else q)
-    surfaces = [terrain.surface(float(x), float(y)) for x, y in P[:, :2]]
-    for name, s, (x, y) in zip(robot.feet, surfaces, P[:, :2], strict=True):
-        if s is None:
-            raise TaskError("terrain", f"the robot starts standing, but {name} (x={x:.2f}, y={y:.2f}) has no surface "
-                            "under it (a gap, or no ground there); move the terrain or [start]")  # fmt: skip
-    heights = {round(terrain.surface_height(s, float(x)), 12) for s, (x, _) in zip(surfaces, P[:, :2], strict=True)}
-    if len(heights) > 1:
-        raise TaskError("terrain", "the robot starts standing with its feet on surfaces of different heights "
-                        f"({', '.join(f'{h:g}' for h in sorted(heights))} m); start on one surface ([start])")
-    return heights.pop()
+def plane_under(terrain: Terrain, robot, s: np.ndarray) -> tuple[float, float] | str:
+    """``(offset, slope)`` of the one plane ``z = offset + slope x`` under all feet of the level standing pose
+    ``s`` (its feet on a surface: the ground, a box's top or one ramp), else why there is none."""
+    P = robot.foot_positions(to_pinocchio(s))
+    planes = set()
+    for name, (x, y) in zip(robot.feet, P[:, :2], strict=True):
+        i = terrain.surface(float(x), float(y))
+        if i is None:
+            return f"{name} (x={x:.2f}, y={y:.2f}) has no surface under it (a gap, or no ground there)"
+        slope = terrain.boxes[i].slope if i >= 0 else 0.0
+        planes.add((round(terrain.surface_height(i, float(x)) - slope * float(x), 12), round(slope, 12)))
+    if len(planes) > 1:
+        return ("its feet are on surfaces of different heights or slopes "
+                f"({', '.join(f'z = {o:g} + {k:g} x' for o, k in sorted(planes))}), not on one")
+    return planes.pop()
+
+
+def onto_plane(terrain: Terrain, robot, s: np.ndarray, offset: float, slope: float) -> np.ndarray:
+    """The level standing pose ``s`` raised onto the plane ``z = offset + slope x`` and, on a ramp, tilted with it
+    (joints unchanged, the base over the same x, y: its feet move along the plane, by ``h sin(angle)`` uphill). A
+    :class:`TaskError` if a tilted foot leaves the plane's surface (the robot straddles a ramp's edge)."""
+    out = s.copy()
+    if not slope:
+        if offset:
+            out[2] += offset
+        return out
+    c = robot.foot_positions(to_pinocchio(s)).mean(axis=0)
+    yaw = pin.utils.rotate("z", s[5])
+    n = yaw.T @ np.array([-slope, 0.0, 1.0]) / math.hypot(1.0, slope)  # the normal in the heading's frame
+    rpy = np.array([-math.asin(n[1]), math.atan2(n[0], n[2]), s[5]])  # base z on the normal, heading kept
+    turn = pin.rpy.rpyToMatrix(rpy) @ pin.rpy.rpyToMatrix(s[3:6]).T
+    p = c + turn @ (s[:3] - c)  # about the feet's centre, then back over the requested x, y (along the plane)
+    out[2] = p[2] + offset + slope * (c[0] + s[0] - p[0]) - c[2]
+    out[3:6] = rpy
+    P = robot.foot_positions(to_pinocchio(out))
+    off = np.abs(P[:, 2] - terrain.height(P[:, 0], P[:, 1]))
+    if not np.all(off < 1e-9):
+        j = int(np.argmax(np.nan_to_num(off, nan=np.inf)))
+        raise TaskError("terrain", f"the robot starts standing on a ramp, but {robot.feet[j]} (x={P[j, 0]:.2f}, "
+                        f"y={P[j, 1]:.2f}) is off its plane (across an edge); start wholly on one surface ([start])")
+    return out
+
+
+def goal_attitude(terrain: Terrain, robot, target: np.ndarray) -> np.ndarray:
+    """The initial guess's goal pose ``target`` level, or tilted with the ramp if all its feet stand on one (the
+    final joints are the standing ones, so the base takes the surface's slope); position and yaw unchanged."""
+    out = target.copy()
+    out[3:5] = 0.0
+    plane = plane_under(terrain, robot, out)
+    if not isinstance(plane, str) and plane[1]:
+        try:
+            out[3:5] = onto_plane(terrain, robot, out, *plane)[3:5]
+        except TaskError:  # straddling a ramp's edge: level
+            pass
+    return out
 
 
 def assign(terrain: Terrain, contacts, feet, holds: dict) -> dict:
     """The region of every stance run from the guess's footholds ``holds[(foot, first phase)] = (x, y)``; the
-    first stance of every foot (the start) is where it stands (:func:`start_height`)."""
+    first stance of every foot (the start) is where it stands (:func:`start_pose`)."""
     out = {}
     for j, p0, _ in stance_runs(contacts):
         x, y = holds[(j, p0)]

@@ -81,7 +81,7 @@ def foot_targets(layout: Layout, robot: Robot, s_start: np.ndarray, base: np.nda
     """Target position (K, nfeet, 3) of every foot: footholds in stance, arcs in swing."""
     r = robot
     stand = from_pinocchio(r.q_stand)
-    if np.array_equal(s_start[[0, 1, 5]], stand[[0, 1, 5]]):  # at the origin: the standing feet (z = 0)
+    if np.array_equal(s_start[[0, 1, 3, 4, 5]], stand[[0, 1, 3, 4, 5]]):  # at the origin, level: standing feet
         p0 = r.foot_positions(r.q_stand)
         p0[:, 2] += s_start[2] - r.q_stand[2]  # the start's surface (0 on the ground)
     else:
@@ -204,7 +204,8 @@ def sketch(layout: Layout, robot: Robot, s_goal: np.ndarray, swing_height: float
     if not terrain.flat:
         holds, support = onto_terrain(layout, targets, kt, height, terrain, robot.feet,
                                       terrain.inflated(foot_radius(robot)))  # fmt: skip
-        base[:, 2] += support.mean(axis=1)
+        # the base path starts at the start's height, on the surface the robot starts on: add what the support rises
+        base[:, 2] += support.mean(axis=1) - support[0].mean()
     S = np.empty((layout.n_knots, layout.nv))
     qj = s_stand[6:].copy()
     for k in range(layout.n_knots):
