@@ -85,9 +85,12 @@ def test_impact_map_matches_eq22_and_fd(hyq):
     imp = ImpactMap(hyq, mask)
     s = from_pinocchio(pin.integrate(hyq.model, hyq.q_stand, 0.1 * rng.standard_normal(hyq.nv)))
     vm = rng.standard_normal(hyq.nv)
-    vp, d_ds, d_dv = imp.evaluate(s, vm)
+    vp, d_ds, d_dv, lam, dlam_ds, dlam_dv = imp.evaluate(s, vm)
     ref = projected.impact_map(hyq, to_pinocchio(s), vm, mask)
     assert np.abs(vp - ref).max() <= 1e-9 * np.abs(ref).max()
+    # the impulses against eq. 19 solved independently (least squares of Jc^T Lambda = M (v+ - v-))
+    lam_ref = projected.impact_impulse(hyq, to_pinocchio(s), vm, ref, mask).ravel()
+    assert np.abs(lam - lam_ref).max() <= 1e-9 * np.abs(lam_ref).max()
     eps = 1e-6
     fd_s = np.array([(imp.evaluate(s + eps * e, vm, False)[0] - imp.evaluate(s - eps * e, vm, False)[0]) / (2 * eps)
                      for e in np.eye(hyq.nv)]).T  # fmt: skip
@@ -95,6 +98,30 @@ def test_impact_map_matches_eq22_and_fd(hyq):
                      for e in np.eye(hyq.nv)]).T  # fmt: skip
     assert np.abs(d_ds - fd_s).max() <= 1e-6 * max(1.0, np.abs(fd_s).max())
     assert np.abs(d_dv - fd_v).max() <= 1e-6 * max(1.0, np.abs(fd_v).max())
+    fd_s = np.array([(imp.evaluate(s + eps * e, vm, False)[3] - imp.evaluate(s - eps * e, vm, False)[3]) / (2 * eps)
+                     for e in np.eye(hyq.nv)]).T  # fmt: skip
+    fd_v = np.array([(imp.evaluate(s, vm + eps * e, False)[3] - imp.evaluate(s, vm - eps * e, False)[3]) / (2 * eps)
+                     for e in np.eye(hyq.nv)]).T  # fmt: skip
+    assert np.abs(dlam_ds - fd_s).max() <= 1e-6 * max(1.0, np.abs(fd_s).max())
+    assert np.abs(dlam_dv - fd_v).max() <= 1e-6 * max(1.0, np.abs(fd_v).max())
+
+
+def test_impulse_cone_admits_zero_and_leaves_the_exact_cone_by_at_most_eps():
+    from pdircol.model.friction import IMPULSE_EPS, impulse_cone, margin
+
+    rng = np.random.default_rng(0)
+    f = rng.standard_normal((2000, 3)) * np.array([0.01, 0.01, 0.02]) + np.array([0.0, 0.0, 0.005])
+    g, grad = impulse_cone(f, 0.4)
+    assert impulse_cone(np.zeros(3), 0.4)[0] == 0.0  # a touchdown at zero speed is allowed
+    inside = g <= 0
+    assert inside.any() and (~inside).any()
+    assert np.all(margin(f[inside], 0.4) >= -IMPULSE_EPS)  # at most eps beyond the exact cone
+    assert np.all(margin(f[~inside], 0.4) < IMPULSE_EPS)
+    assert np.all(g[f[:, 2] < 0] > 0)  # a pulling impulse is outside
+    eps = 1e-8
+    fd = np.stack([(impulse_cone(f + eps * e, 0.4)[0] - impulse_cone(f - eps * e, 0.4)[0]) / (2 * eps)
+                   for e in np.eye(3)], axis=1)  # fmt: skip
+    np.testing.assert_allclose(grad, fd, atol=1e-5)
 
 
 def test_foot_kinematics_derivatives(hyq):

@@ -139,6 +139,11 @@ def test_checks_report_plans_that_break_them(jump):
     # joint speeds within HyQ's 12 rad/s at knots and midpoints (MidpointJointVelocity), so at 250 Hz up to the
     # spline's small overshoot between them; twice as fast breaks it
     assert ok["joint_velocity_limit_ratio_max"] <= 1.02
+    # the landing's impulses in the friction cone (ImpulseFriction), up to the cone's smoothing; a narrower one not
+    from pdircol.model.friction import IMPULSE_EPS
+
+    assert ok["impulse_cone_margin_min"] >= -IMPULSE_EPS
+    assert traj.checks(0.05)["impulse_cone_margin_min"] < -0.05
     fast = dataclasses.replace(traj, v=2.0 * traj.v)
     assert fast.checks(0.4)["joint_velocity_limit_ratio_max"] > 1.0
     plan = dataclasses.replace(res, trajectory=dataclasses.replace(traj, tau=1.05 * traj.tau))

@@ -72,7 +72,8 @@ def test_ramps_heights_normals_and_clearance():
 def test_ramp_constraints_match_finite_differences():
     """The cones about the ramp's normal, the slanted guard and stance planes."""
     doc = _doc(ramps=[{"x": [0.5, 2.0], "y": [-1.0, 1.0], "z": [0.0, 0.26]}])
-    tr, _ = _fd_check(parse_task(doc), {"friction_knot", "friction_mid", "guard", "penetration", "foothold"})
+    tr, _ = _fd_check(parse_task(doc), {"friction_knot", "friction_mid", "guard", "penetration", "foothold",
+                                        "impulse_friction"})
     assert any(r.slope for r in tr.task.footholds.values())
 
 
@@ -117,7 +118,8 @@ def test_start_over_a_gap_and_a_goal_without_ground_are_rejected(terrain, messag
 def test_flat_ground_is_bit_for_bit_what_it_was():
     """The NLP of two shipped flat tasks against values stored before terrain existed (the initial guess's torques
     changed since, on purpose: from a quasi-static balance to the inverse dynamics of the sketched motion; the
-    midpoint joint-velocity limits came later, as the last rows: the stored rows are the ones before them)."""
+    midpoint joint-velocity limits and the impulses' cones came later, as the last rows: the stored rows are the ones
+    before them)."""
     ref = np.load(ROOT / "tests" / "data" / "flat_reference.npz")
     for name in ("jump_forward", "trot"):
         _, tr = build(load_task(ROOT / "tasks" / f"{name}.toml"))
@@ -129,7 +131,8 @@ def test_flat_ground_is_bit_for_bit_what_it_was():
         y = y0 + 1e-3 * np.random.default_rng(0).standard_normal(len(y0)) * (tr.lb < tr.ub)
         st = tr.constraint_structure()
         m = len(ref[f"{name}_lo"])
-        assert set(st.names[m:]) == {"joint_velocity_mid"} and "joint_velocity_mid" not in st.names[:m]
+        later = {"joint_velocity_mid", "impulse_friction"}
+        assert set(st.names[m:]) == later and not later & set(st.names[:m])
         nnz = int(np.sum(st.rows < m))
         assert np.all(st.rows[:nnz] < m)  # the new rows' nonzeros come last too
         rows, cols = st.rows[:nnz], st.cols[:nnz]

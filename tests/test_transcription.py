@@ -49,7 +49,7 @@ def _fd_check(task, required, constraints=(), costs=(), fd_tol=1e-6):
         scale = max(1.0, np.abs(fd[rows][:, free]).max())
         err = np.abs(J[rows][:, free] - fd[rows][:, free]).max()
         # the smoothed cone sqrt(fx^2 + fy^2 + eps^2) has curvature 1/eps near f_xy = 0: FD error ~1e-6 there
-        tol = 1e-5 if name.startswith("friction") else fd_tol
+        tol = 1e-5 if name.startswith(("friction", "impulse_friction")) else fd_tol
         assert err <= tol * scale, f"{name}: {err:.2e} (scale {scale:.1e})"
     # nothing outside the declared sparsity structure
     mask = np.zeros_like(J, dtype=bool)
@@ -66,7 +66,8 @@ def test_jacobian_and_gradient_match_finite_differences():
     _fd_check(dataclasses.replace(small_task(), equilibrium=True),
               {"defect", "impact", "guard", "friction_knot", "friction_mid", "liftoff_force", "stance_speed",
                "stance_drift", "penetration", "touchdown_speed", "phase_duration", "swing_height", "impulse_bound",
-               "q_continuity", "v_continuity", "total_time", "final_equilibrium", "joint_velocity_mid"})  # fmt: skip
+               "q_continuity", "v_continuity", "total_time", "final_equilibrium", "joint_velocity_mid",
+               "impulse_friction"})  # fmt: skip
 
 
 def test_uniform_steps_and_torque_rate_match_finite_differences():

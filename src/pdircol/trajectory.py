@@ -171,6 +171,16 @@ class Trajectory:
         m_dense = friction.margin(forces, self.terrain.friction_at(P_dense[..., 0], P_dense[..., 1], mu))
         if stance_dense.any():
             margin = min(margin, float(m_dense[stance_dense].min()))
+        impulse = np.inf
+        for k in range(len(self.t) - 1):  # every landing: the impulses of eq. 19 from the plan's v- and v+
+            old, new = self.contacts[self.phase[k]], self.contacts[self.phase[k + 1]]
+            if self.t[k + 1] != self.t[k] or not any(b and not a for a, b in zip(old, new, strict=True)):
+                continue
+            lam = projected.impact_impulse(r, self.q[k + 1], self.v[k], self.v[k + 1], new)
+            for i, j in enumerate(np.flatnonzero(new)):
+                p = P_knots[k + 1, j]
+                f = self.terrain.surface_frame(p[0], p[1]).T @ lam[i] if tilted else lam[i]
+                impulse = min(impulse, float(friction.margin(f, float(self.terrain.friction_at(p[0], p[1], mu)))))
         if self.terrain.flat:
             pen_knots, pen_dense = float(-P_knots[..., 2].min()), float(-P_dense[..., 2].min())
             terrain = {}
@@ -182,6 +192,7 @@ class Trajectory:
             "stance_foot_speed_max": speed,
             "stance_foot_drift_max": drift,
             "friction_cone_margin_min": margin,
+            "impulse_cone_margin_min": impulse,  # N s: mu Lambda_z - |Lambda_xy| of every impact (inf: none)
             "penetration_max": max(pen_knots, 0.0),
             "penetration_max_dense": max(pen_dense, 0.0),
             "torque_abs_max": float(np.abs(self.tau).max()),

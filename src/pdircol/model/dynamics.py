@@ -135,7 +135,9 @@ class ImpactMap:
         self.cs = robot.contact_set(mask)
 
     def evaluate(self, s: np.ndarray, v_minus: np.ndarray, derivatives: bool = True, Kinv=None, q=None):
-        """Returns ``v+`` and, with derivatives, ``dv+/ds`` and ``dv+/dv-``.
+        """Returns ``(v+, dv+/ds, dv+/dv-, Lambda, dLambda/ds, dLambda/dv-)``: the post-impact velocity and the
+        contact impulses ``Lambda (3 k,)`` of eq. 19 (N s, world-aligned, the new contact set's feet in order), the
+        derivatives None without ``derivatives``.
 
         If the caller has them already: the base's ``(6, 6)`` ``Kinv`` at ``s``
         (:func:`~pdircol.model.coordinates.base_rates`) and Pinocchio's configuration ``q``.
@@ -143,21 +145,28 @@ class ImpactMap:
         r, cs = self.robot, self.cs
         q = to_pinocchio_batch(s[None])[0] if q is None else q
         vp = pin.impulseDynamics(r.model, cs.data, q, v_minus, cs.models, cs.datas, 0.0, r.prox).copy()
+        lam = cs.data.impulse_c.copy()
         if not derivatives:
-            return vp, None, None
+            return vp, None, None, lam, None, None
         # computeImpulseDynamicsDerivatives adds to data.dvc_dq instead of overwriting it (pin 4.0.0): without the
         # reset, each call would add the previous calls' dv+/dq to its own (measured, see bench/eval_bench.py).
         cs.data.dvc_dq[:] = 0.0
         pin.computeImpulseDynamicsDerivatives(r.model, cs.data, cs.models, cs.datas, 0.0, r.prox)
         if Kinv is None:
             Kinv = base_rates(s[None, 3:6])[3][0]
-        dq = cs.data.ddq_dq
-        d_ds = np.empty_like(dq)
-        d_ds[:, :6] = dq[:, :6] @ Kinv
-        d_ds[:, 6:] = dq[:, 6:]
+        d_ds, dlam_ds = (_base_to_optimizer(d, Kinv) for d in (cs.data.ddq_dq, cs.data.dlambda_dq))
         # Pinocchio stores d(v+ - v-)/dv- in data.ddq_dv (checked against finite differences in the tests).
         d_dv = cs.data.ddq_dv + np.eye(r.nv)
-        return vp, d_ds, d_dv
+        return vp, d_ds, d_dv, lam, dlam_ds, cs.data.dlambda_dv.copy()
+
+
+def _base_to_optimizer(D: np.ndarray, Kinv: np.ndarray) -> np.ndarray:
+    """Derivatives w.r.t. Pinocchio's tangent ``(..., nv)`` -> w.r.t. ``s``: the base's columns times ``Kinv``
+    (``(6, 6)``, or a stack broadcasting against ``D``'s leading axes)."""
+    out = np.empty_like(D)
+    out[..., :6] = D[..., :6] @ Kinv
+    out[..., 6:] = D[..., 6:]
+    return out
 
 
 def _cross_columns(a, M):
@@ -222,13 +231,5 @@ class FootKinematics:
         vel = np.einsum("nfic,nc->nfi", Jf, V)  # = getFrameVelocity(LOCAL_WORLD_ALIGNED).linear
         dv_dq = Rf @ dvl_dq - _cross_columns(vel, J[:, :, 3:])
         Kinv = base_rates(S[:, 3:6])[3] if Kinv is None else Kinv
-        P_s, W_s = (_to_optimizer(src, Kinv) for src in (Jf, dv_dq))
+        P_s, W_s = (_base_to_optimizer(src, Kinv[:, None]) for src in (Jf, dv_dq))
         return p, vel, P_s, W_s, Jf
-
-
-def _to_optimizer(D, Kinv):
-    """Derivatives w.r.t. Pinocchio's tangent ``(n, nf, 3, nv)`` -> w.r.t. ``s``: base columns times ``Kinv``."""
-    out = np.empty_like(D)
-    out[..., :6] = D[..., :6] @ Kinv[:, None]
-    out[..., 6:] = D[..., 6:]
-    return out

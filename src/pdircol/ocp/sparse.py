@@ -35,6 +35,7 @@ class Order(IntEnum):
     GOAL = 11
     FOOTHOLD = 12
     STATE_LIMIT = 13
+    IMPULSE_CONE = 14
     USER = 20
 
 

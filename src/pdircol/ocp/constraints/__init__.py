@@ -7,6 +7,7 @@ from .base import ConstraintSet
 from .boundaries import (
     ImpactVelocity,
     ImpulseBound,
+    ImpulseFriction,
     LandingGuard,
     LiftoffForce,
     PositionContinuity,
@@ -26,13 +27,13 @@ def paper_constraints() -> list[ConstraintSet]:
         CollocationDefects(), PositionContinuity(), ImpactVelocity(), ImpulseBound(), LandingGuard(),
         LiftoffForce(), TouchdownSpeed(), FrictionCone(), Penetration(), StanceDrift(), StanceSpeed(),
         SwingHeight(), TotalTime(), UniformSteps(), PhaseDuration(), FinalEquilibrium(), FootholdRegions(),
-        MidpointJointVelocity(),
+        MidpointJointVelocity(), ImpulseFriction(),
     ]  # fmt: skip
 
 
 __all__ = [
     "CollocationDefects", "ConstraintSet", "FinalEquilibrium", "FootholdRegions", "FrictionCone", "ImpactVelocity",
-    "ImpulseBound", "LandingGuard", "LiftoffForce", "MidpointJointVelocity", "Penetration", "PhaseDuration",
-    "PositionContinuity", "StanceDrift", "StanceSpeed", "SwingHeight", "TotalTime", "TouchdownSpeed", "UniformSteps",
-    "paper_constraints",
+    "ImpulseBound", "ImpulseFriction", "LandingGuard", "LiftoffForce", "MidpointJointVelocity", "Penetration",
+    "PhaseDuration", "PositionContinuity", "StanceDrift", "StanceSpeed", "SwingHeight", "TotalTime", "TouchdownSpeed",
+    "UniformSteps", "paper_constraints",
 ]  # fmt: skip

@@ -1,5 +1,6 @@
-"""Phase switches (paper section IV.B): continuity, the projected impact (eq. 22), guards (eq. 18), lift-off
-force (section VI.A.1), impulse bound (section VII.2) and the landing feet's touchdown speed."""
+"""Phase switches (paper section IV.B): continuity, the projected impact (eq. 22) and the friction cone of its
+impulses (eq. 19, 25), guards (eq. 18), lift-off force (section VI.A.1), impulse bound (section VII.2) and the landing
+feet's touchdown speed."""
 
 from __future__ import annotations
 
@@ -7,9 +8,11 @@ import math
 
 import numpy as np
 
+from ...model.friction import impulse_cone
+from ..footholds import stance_friction
 from ..sparse import BoundaryItem, Group, Order, int_columns
 from .base import ConstraintSet
-from .contact import above_plane, above_plane_jacobian
+from .contact import above_plane, above_plane_jacobian, surface_frames
 
 
 def _switch_knots(layout):
@@ -72,6 +75,43 @@ class ImpactVelocity(ConstraintSet):
         continuity = Group("v_continuity", [_key(bi, BoundaryItem.VELOCITY) for bi in ci], layout.nv, 0.0, 0.0,
                            lambda ev: ev.V[kpc] - ev.V[kmc], [(v[kmc], -eye), (v[kpc], eye)])  # fmt: skip
         return [impact, continuity]
+
+
+class ImpulseFriction(ConstraintSet):
+    """The impact's impulses (eq. 19) in the friction cone (eq. 25 about each surface's normal, smoothed through the
+    origin: :func:`pdircol.model.friction.impulse_cone`): at every landing each foot of the new contact set is pushed,
+    not pulled, and sideways by at most ``mu`` times its normal impulse. ``Lambda(q, v-)`` and its derivatives are
+    Pinocchio's impulse dynamics (the pre-impact knot's ``s`` and ``v``).
+
+    Why: eq. 22 stops every foot of the new set, whatever impulse that takes, and the cones of eq. 24-25 hold only
+    the forces between impacts. Measured on the shipped plans without it: landing impulses 0.6-0.97 times their
+    normal impulse sideways (mu 0.4) on the jumps and hops, and a pulling one (-0.19 N s) on a jump_forward hind foot.
+    """
+
+    name = "impulse_friction"
+
+    def groups(self, layout, task, robot):
+        frames = surface_frames(layout, task)  # per phase: (nst, 3, 3) transposed surface frames, or None
+        mu = stance_friction(layout, task)
+        s, v = layout.s_cols, layout.v_cols
+        out = []
+        for bi in landing_boundaries(layout):
+            b = layout.boundaries[bi]
+            p = int(layout.knot_phase[b.k_plus])
+            R = np.broadcast_to(np.eye(3), (sum(b.new), 3, 3)) if frames[p] is None else frames[p]
+
+            def impulses(ev, bi=bi, R=R):  # in the surface frames, (nst, 3)
+                return np.einsum("fij,fj->fi", R, ev.impacts[bi][3].reshape(-1, 3))
+
+            def gradient(ev, which, bi=bi, R=R, p=p, impulses=impulses):
+                grad = np.einsum("fi,fij->fj", impulse_cone(impulses(ev), mu[p])[1], R)
+                return np.einsum("fj,fjc->fc", grad, ev.impact_derivatives[bi][which].reshape(len(R), 3, -1))[None]
+
+            out.append(Group("impulse_friction", [(Order.IMPULSE_CONE, bi)], len(R), -np.inf, 0.0,
+                             lambda ev, p=p, f=impulses: impulse_cone(f(ev), mu[p])[0][None],
+                             [(s[b.k_minus][None], lambda ev, g=gradient: g(ev, 4)),
+                              (v[b.k_minus][None], lambda ev, g=gradient: g(ev, 5))]))  # fmt: skip
+        return out
 
 
 class ImpulseBound(ConstraintSet):

@@ -48,7 +48,7 @@ class FrictionCone(ConstraintSet):
     def groups(self, layout, task, robot):
         nx = layout.nx
         kl = layout.interval_left
-        frames = _surface_frames(layout, task)  # per phase: (nst, 3, 3) transposed surface frames, or None
+        frames = surface_frames(layout, task)  # per phase: (nst, 3, 3) transposed surface frames, or None
         mu = stance_friction(layout, task)  # per phase: (nst,) the coefficient of each stance foot's surface
 
         def rows(lam, p):
@@ -100,7 +100,7 @@ class FrictionCone(ConstraintSet):
         return out
 
 
-def _surface_frames(layout, task) -> list:
+def surface_frames(layout, task) -> list:
     """Per phase: the transposed frames ``(nst, 3, 3)`` of the surfaces its stance feet stand on, or None when they
     are all level (world z: the flat-ground formulation exactly)."""
     out = [None] * layout.n_phases
