@@ -29,12 +29,10 @@ import math
 
 import numpy as np
 
-from ..errors import TaskError
-from ..model.coordinates import to_pinocchio
 from ..model.friction import DEFAULT_FRICTION, min_normal_force
 from ..model.robot import Robot
 from .budget import check_first_mesh
-from .footholds import start_pose
+from .prechecks import check_friction_reach, check_planted_feet, check_reach
 from .task import Task, check_feasibility
 
 PHASE_DURATION_T = 0.5  # x T
@@ -84,41 +82,9 @@ def resolve(task: Task, robot: Robot) -> Task:
     check_feasibility(out)
     check_reach(out, robot)
     check_planted_feet(out, robot)
+    check_friction_reach(out, robot)
     check_first_mesh(out, 2 * robot.nv, robot.nu)
     return out
-
-
-def check_reach(task: Task, robot: Robot) -> None:
-    """Reject a goal height the legs cannot reach (sound: with a foot on a surface at the end, the base is at most
-    :attr:`Robot.reach` above the highest surface). Without it such a goal costs IPOPT its iteration limit."""
-    z = task.goal.get("z")
-    if z is None or not any(task.contacts[-1]):
-        return
-    top = max([0.0] + [b.top_max for b in task.terrain.boxes])
-    if z[0] > top + robot.reach:
-        raise TaskError("goal.z", f"z >= {z[0]:g} m is out of reach: with a foot down the base is at most "
-                        f"{top + robot.reach:.2f} m high (the legs reach {robot.reach:.2f} m from the base, the "
-                        f"highest surface is at {top:.2f} m)")  # fmt: skip
-
-
-def check_planted_feet(task: Task, robot: Robot) -> None:
-    """Reject a goal out of reach of a foot that never lifts (in stance in every phase): it stays where it stood
-    (within ``limits.stance_drift``), and no posture puts the base origin farther than :attr:`Robot.reach` from it.
-    Sound; without it such a goal costs IPOPT its iteration limit."""
-    planted = [j for j in range(robot.nfeet) if all(m[j] for m in task.contacts)]
-    if not planted or not ({"x", "y"} & set(task.goal)):
-        return
-    feet = robot.foot_positions(to_pinocchio(start_pose(task, robot)))
-    for j in planted:
-        gap = [0.0, 0.0]
-        for i, key in enumerate(("x", "y")):
-            if key in task.goal:
-                lo, hi = task.goal[key]
-                gap[i] = max(lo - feet[j, i], feet[j, i] - hi, 0.0)
-        if math.hypot(*gap) > robot.reach + task.stance_drift:
-            raise TaskError("goal", f"out of reach of {robot.feet[j]}: it is in stance in every phase, so it stays "
-                            f"at x={feet[j, 0]:.2f}, y={feet[j, 1]:.2f} m, and the base can end at most "
-                            f"{robot.reach:.2f} m from it; let it swing in a phase or move the goal")  # fmt: skip
 
 
 def _longest_phases(task: Task) -> list[float]:

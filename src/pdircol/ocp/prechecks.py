@@ -1,0 +1,91 @@
+"""Goals that no motion reaches, refused before the NLP is built (:class:`~pdircol.errors.TaskError`, exit 2).
+Each check is sound: it refuses only what the physics (and the task's own bounds) rule out, never a goal a plan
+could reach; without them IPOPT spends its iteration limit proving infeasibility (15-20 s)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pinocchio as pin
+
+from ..errors import TaskError
+from ..model.coordinates import to_pinocchio
+from ..model.friction import IMPULSE_EPS
+from ..model.robot import Robot
+from .footholds import start_pose
+from .layout import Layout
+from .mesh import PIECE_STEP_SLACK, Mesh
+from .task import Task
+
+FRICTION_REACH_MARGIN = 2.0  # x what friction carries (its cones hold at the collocation points only)
+
+
+def check_reach(task: Task, robot: Robot) -> None:
+    """Reject a goal height the legs cannot reach (sound: with a foot on a surface at the end, the base is at most
+    :attr:`Robot.reach` above the highest surface). Without it such a goal costs IPOPT its iteration limit."""
+    z = task.goal.get("z")
+    if z is None or not any(task.contacts[-1]):
+        return
+    top = max([0.0] + [b.top_max for b in task.terrain.boxes])
+    if z[0] > top + robot.reach:
+        raise TaskError("goal.z", f"z >= {z[0]:g} m is out of reach: with a foot down the base is at most "
+                        f"{top + robot.reach:.2f} m high (the legs reach {robot.reach:.2f} m from the base, the "
+                        f"highest surface is at {top:.2f} m)")  # fmt: skip
+
+
+def check_planted_feet(task: Task, robot: Robot) -> None:
+    """Reject a goal out of reach of a foot that never lifts (in stance in every phase): it stays where it stood
+    (within ``limits.stance_drift``), and no posture puts the base origin farther than :attr:`Robot.reach` from it.
+    Sound; without it such a goal costs IPOPT its iteration limit."""
+    planted = [j for j in range(robot.nfeet) if all(m[j] for m in task.contacts)]
+    if not planted or not ({"x", "y"} & set(task.goal)):
+        return
+    feet = robot.foot_positions(to_pinocchio(start_pose(task, robot)))
+    for j in planted:
+        gap = [0.0, 0.0]
+        for i, key in enumerate(("x", "y")):
+            if key in task.goal:
+                lo, hi = task.goal[key]
+                gap[i] = max(lo - feet[j, i], feet[j, i] - hi, 0.0)
+        if math.hypot(*gap) > robot.reach + task.stance_drift:
+            raise TaskError("goal", f"out of reach of {robot.feet[j]}: it is in stance in every phase, so it stays "
+                            f"at x={feet[j, 0]:.2f}, y={feet[j, 1]:.2f} m, and the base can end at most "
+                            f"{robot.reach:.2f} m from it; let it swing in a phase or move the goal")  # fmt: skip
+
+
+def check_friction_reach(task: Task, robot: Robot) -> None:
+    """Reject a goal farther than friction can carry the robot in the longest motion the mesh allows (level surfaces
+    only: a ramp's normal pushes sideways without friction).
+
+    Sound: from rest, the contact forces and impulses (both in their cones, ``|f_xy| <= mu f_z``; an impulse up to
+    :data:`~pdircol.model.friction.IMPULSE_EPS` more) give ``M |dc_xy/dt| <= mu M (g t + dc_z/dt) + n eps``, so the
+    centre of mass moves ``|dc_xy| <= mu (g T^2 / 2 + dc_z) + n eps T / M``; the base is within the start's and the
+    standing pose's CoM offsets of it (the final joints are the standing ones). ``T``: the task's total-time bound, or
+    the first mesh's longest duration times what refinement may add (``1.25`` per round)."""
+    if not ({"x", "y"} & set(task.goal)) or any(b.rise for b in task.terrain.boxes) or not task.accuracy:
+        return
+    mesh = Mesh.from_task(task)
+    T = min(task.total_time[1], float(mesh.dt_hi.sum()) * PIECE_STEP_SLACK ** task.accuracy.max_rounds)
+    mu = max([task.terrain.friction_of(-1, task.friction)]
+             + [task.terrain.friction_of(i, task.friction) for i in range(len(task.terrain.boxes))])  # fmt: skip
+    m, d = robot.model, robot.model.createData()
+    q0 = to_pinocchio(start_pose(task, robot))
+    c0 = pin.centerOfMass(m, d, q0)
+    c_stand = float(np.linalg.norm(pin.centerOfMass(m, d, robot.q_stand) - robot.q_stand[:3]))
+    top = max([0.0] + [b.top_max for b in task.terrain.boxes])
+    rise = max(top + robot.reach + c_stand - c0[2], 0.0)  # the CoM ends at most this much higher
+    layout = Layout(task.contacts, mesh.knots, robot.nv, robot.nu)
+    impacts = sum(sum(b.new) for b in layout.boundaries if b.landing)
+    carried = mu * (robot.gravity * T**2 / 2 + rise) + impacts * IMPULSE_EPS * T / robot.mass
+    offsets = float(np.hypot(*(c0[:2] - q0[:2]))) + c_stand
+    gap = [0.0, 0.0]
+    for i, key in enumerate(("x", "y")):
+        if key in task.goal:
+            lo, hi = task.goal[key]
+            gap[i] = max(lo - q0[i], q0[i] - hi, 0.0)
+    bound = FRICTION_REACH_MARGIN * carried + offsets
+    if math.hypot(*gap) > bound:
+        raise TaskError("limits.friction", f"the ground's friction (mu = {mu:g}) can move the robot at most "
+                        f"{bound:.3g} m in the {T:.3g} s its mesh allows (from rest |dc| <= mu (g T^2/2 + dz)); the "
+                        f"goal is {math.hypot(*gap):.2f} m away: raise the friction or limits.total_time, or move it")
