@@ -92,18 +92,17 @@ def test_impact_map_matches_eq22_and_fd(hyq):
     lam_ref = projected.impact_impulse(hyq, to_pinocchio(s), vm, ref, mask).ravel()
     assert np.abs(lam - lam_ref).max() <= 1e-9 * np.abs(lam_ref).max()
     eps = 1e-6
-    fd_s = np.array([(imp.evaluate(s + eps * e, vm, False)[0] - imp.evaluate(s - eps * e, vm, False)[0]) / (2 * eps)
-                     for e in np.eye(hyq.nv)]).T  # fmt: skip
-    fd_v = np.array([(imp.evaluate(s, vm + eps * e, False)[0] - imp.evaluate(s, vm - eps * e, False)[0]) / (2 * eps)
-                     for e in np.eye(hyq.nv)]).T  # fmt: skip
-    assert np.abs(d_ds - fd_s).max() <= 1e-6 * max(1.0, np.abs(fd_s).max())
-    assert np.abs(d_dv - fd_v).max() <= 1e-6 * max(1.0, np.abs(fd_v).max())
-    fd_s = np.array([(imp.evaluate(s + eps * e, vm, False)[3] - imp.evaluate(s - eps * e, vm, False)[3]) / (2 * eps)
-                     for e in np.eye(hyq.nv)]).T  # fmt: skip
-    fd_v = np.array([(imp.evaluate(s, vm + eps * e, False)[3] - imp.evaluate(s, vm - eps * e, False)[3]) / (2 * eps)
-                     for e in np.eye(hyq.nv)]).T  # fmt: skip
-    assert np.abs(dlam_ds - fd_s).max() <= 1e-6 * max(1.0, np.abs(fd_s).max())
-    assert np.abs(dlam_dv - fd_v).max() <= 1e-6 * max(1.0, np.abs(fd_v).max())
+
+    def fd(out):  # central differences of evaluate()[out] w.r.t. s and v-
+        d_s = [imp.evaluate(s + eps * e, vm, False)[out] - imp.evaluate(s - eps * e, vm, False)[out] for e in I]
+        d_v = [imp.evaluate(s, vm + eps * e, False)[out] - imp.evaluate(s, vm - eps * e, False)[out] for e in I]
+        return np.array(d_s).T / (2 * eps), np.array(d_v).T / (2 * eps)
+
+    I = np.eye(hyq.nv)
+    for out, (an_s, an_v) in ((0, (d_ds, d_dv)), (3, (dlam_ds, dlam_dv))):  # v+ and the impulses
+        fd_s, fd_v = fd(out)
+        assert np.abs(an_s - fd_s).max() <= 1e-6 * max(1.0, np.abs(fd_s).max())
+        assert np.abs(an_v - fd_v).max() <= 1e-6 * max(1.0, np.abs(fd_v).max())
 
 
 def test_impulse_cone_admits_zero_and_leaves_the_exact_cone_by_at_most_eps():
