@@ -21,6 +21,16 @@ from .task import Task
 FRICTION_REACH_MARGIN = 2.0  # x what friction carries (its cones hold at the collocation points only)
 
 
+def goal_distance(task: Task, x: float, y: float) -> float:
+    """How far ``(x, y)`` is from the goal's box of base positions (0 inside it, or where the goal leaves x, y free)."""
+    gap = [0.0, 0.0]
+    for i, (key, v) in enumerate((("x", x), ("y", y))):
+        if key in task.goal:
+            lo, hi = task.goal[key]
+            gap[i] = max(lo - v, v - hi, 0.0)
+    return math.hypot(*gap)
+
+
 def check_reach(task: Task, robot: Robot) -> None:
     """Reject a goal height the legs cannot reach (sound: with a foot on a surface at the end, the base is at most
     :attr:`Robot.reach` above the highest surface). Without it such a goal costs IPOPT its iteration limit."""
@@ -43,12 +53,7 @@ def check_planted_feet(task: Task, robot: Robot) -> None:
         return
     feet = robot.foot_positions(to_pinocchio(start_pose(task, robot)))
     for j in planted:
-        gap = [0.0, 0.0]
-        for i, key in enumerate(("x", "y")):
-            if key in task.goal:
-                lo, hi = task.goal[key]
-                gap[i] = max(lo - feet[j, i], feet[j, i] - hi, 0.0)
-        if math.hypot(*gap) > robot.reach + task.stance_drift:
+        if goal_distance(task, feet[j, 0], feet[j, 1]) > robot.reach + task.stance_drift:
             raise TaskError("goal", f"out of reach of {robot.feet[j]}: it is in stance in every phase, so it stays "
                             f"at x={feet[j, 0]:.2f}, y={feet[j, 1]:.2f} m, and the base can end at most "
                             f"{robot.reach:.2f} m from it; let it swing in a phase or move the goal")  # fmt: skip
@@ -63,7 +68,7 @@ def check_friction_reach(task: Task, robot: Robot) -> None:
     centre of mass moves ``|dc_xy| <= mu (g T^2 / 2 + dc_z) + n eps T / M``; the base is within the start's and the
     standing pose's CoM offsets of it (the final joints are the standing ones). ``T``: the task's total-time bound, or
     the first mesh's longest duration times what refinement may add (``1.25`` per round)."""
-    if not ({"x", "y"} & set(task.goal)) or any(b.rise for b in task.terrain.boxes) or not task.accuracy:
+    if not ({"x", "y"} & set(task.goal)) or any(b.rise for b in task.terrain.boxes):
         return
     mesh = Mesh.from_task(task)
     T = min(task.total_time[1], float(mesh.dt_hi.sum()) * PIECE_STEP_SLACK ** task.accuracy.max_rounds)
@@ -79,13 +84,8 @@ def check_friction_reach(task: Task, robot: Robot) -> None:
     impacts = sum(sum(b.new) for b in layout.boundaries if b.landing)
     carried = mu * (robot.gravity * T**2 / 2 + rise) + impacts * IMPULSE_EPS * T / robot.mass
     offsets = float(np.hypot(*(c0[:2] - q0[:2]))) + c_stand
-    gap = [0.0, 0.0]
-    for i, key in enumerate(("x", "y")):
-        if key in task.goal:
-            lo, hi = task.goal[key]
-            gap[i] = max(lo - q0[i], q0[i] - hi, 0.0)
-    bound = FRICTION_REACH_MARGIN * carried + offsets
-    if math.hypot(*gap) > bound:
+    bound, gap = FRICTION_REACH_MARGIN * carried + offsets, goal_distance(task, q0[0], q0[1])
+    if gap > bound:
         raise TaskError("limits.friction", f"the ground's friction (mu = {mu:g}) can move the robot at most "
                         f"{bound:.3g} m in the {T:.3g} s its mesh allows (from rest |dc| <= mu (g T^2/2 + dz)); the "
-                        f"goal is {math.hypot(*gap):.2f} m away: raise the friction or limits.total_time, or move it")
+                        f"goal is {gap:.2f} m away: raise the friction or limits.total_time, or move it")
