@@ -59,6 +59,7 @@ TASK_CASES = [  # (task file text, what the one line names)
     (sub("torque = 120.0", "torque = true"), "limits.torque"),
     (sub("friction = 0.4", "friction = 0.0"), "limits.friction"),
     (sub("friction = 0.4", "friction = nan"), "limits.friction"),
+    (sub("friction = 0.4", "friction = 0.4\nimpulse_friction = 1"), "limits.impulse_friction: must be true or false"),
     (BASE + "dt = [0.01, inf]\n", "limits.dt: the maximum time step must be finite"),
     (BASE + "dt = [0.1, 0.01]\n", "limits.dt"),
     (BASE + "speed_limit = 3\n", "limits.speed_limit"),

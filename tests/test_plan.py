@@ -144,6 +144,10 @@ def test_checks_report_plans_that_break_them(jump):
 
     assert ok["impulse_cone_margin_min"] >= -IMPULSE_EPS
     assert traj.checks(0.05)["impulse_cone_margin_min"] < -0.05
+    from pdircol.ocp.transcription import Transcription
+
+    off = Transcription(dataclasses.replace(res.task, impulse_friction=False), res.robot).constraint_structure().names
+    assert "impulse_friction" not in off and "impulse_friction" in res.transcription.constraint_structure().names
     fast = dataclasses.replace(traj, v=2.0 * traj.v)
     assert fast.checks(0.4)["joint_velocity_limit_ratio_max"] > 1.0
     plan = dataclasses.replace(res, trajectory=dataclasses.replace(traj, tau=1.05 * traj.tau))

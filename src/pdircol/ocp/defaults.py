@@ -112,6 +112,7 @@ def limits_used(task: Task, robot: Robot) -> dict:
         "touchdown_speed": task.touchdown_speed,
         "liftoff_force": task.liftoff_force,
         "impulse_bound": task.impulse_bound,
+        "impulse_friction": task.impulse_friction,
         "guard_tolerance": task.guard_tolerance,
         "penetration_tolerance": task.penetration_tolerance,
         "stance_drift": task.stance_drift,

@@ -53,6 +53,7 @@ class Task:
     stance_speed: float = 5e-3  # max stance-foot speed at the knots (m/s)
     liftoff_force: float | None = None  # max vertical force of a foot about to lift (N), section VI.A.1; inf: off
     impulse_bound: float | None = None  # |qd+ - qd-| <= d per coordinate, section VII.2
+    impulse_friction: bool = True  # the impacts' impulses in the friction cone (false: the paper's formulation)
     swing_height: float | None = None  # min foot height at the middle knot of each swing phase (m); 0: off
     uniform_dt: bool = False  # equal time steps within each phase
     base_velocity: float = 10.0  # bound on each base velocity coordinate (m/s, rad/s)
@@ -104,6 +105,12 @@ def _step(value, fld: str) -> tuple[float, float]:
     return lo, hi
 
 
+def _flag(value, fld: str) -> bool:
+    if not isinstance(value, bool):
+        raise TaskError(fld, f"must be true or false, got {value!r}")
+    return value
+
+
 def _torque(value, fld: str) -> float | list[float]:
     return [num(x, fld, True) for x in value] if isinstance(value, list) else num(value, fld, True)
 
@@ -124,6 +131,7 @@ LIMITS = {
     "stance_speed": lambda v, f: num(v, f, True),
     "liftoff_force": lambda v, f: num(v, f, True),
     "impulse_bound": lambda v, f: num(v, f, True),
+    "impulse_friction": lambda v, f: _flag(v, f),
     "touchdown_speed": lambda v, f: num(v, f, True),
     "swing_height": num,
     "base_velocity": lambda v, f: num(v, f, True),

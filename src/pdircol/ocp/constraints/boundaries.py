@@ -81,7 +81,8 @@ class ImpulseFriction(ConstraintSet):
     """The impact's impulses (eq. 19) in the friction cone (eq. 25 about each surface's normal, smoothed through the
     origin: :func:`pdircol.model.friction.impulse_cone`): at every landing each foot of the new contact set is pushed,
     not pulled, and sideways by at most ``mu`` times its normal impulse. ``Lambda(q, v-)`` and its derivatives are
-    Pinocchio's impulse dynamics (the pre-impact knot's ``s`` and ``v``).
+    Pinocchio's impulse dynamics (the pre-impact knot's ``s`` and ``v``). ``limits.impulse_friction = false``: off
+    (the paper's formulation).
 
     Why: eq. 22 stops every foot of the new set, whatever impulse that takes, and the cones of eq. 24-25 hold only
     the forces between impacts. Measured on the shipped plans without it: landing impulses 0.6-0.97 times their
@@ -91,6 +92,8 @@ class ImpulseFriction(ConstraintSet):
     name = "impulse_friction"
 
     def groups(self, layout, task, robot):
+        if not task.impulse_friction:
+            return []
         frames = surface_frames(layout, task)  # per phase: (nst, 3, 3) transposed surface frames, or None
         mu = stance_friction(layout, task)
         s, v = layout.s_cols, layout.v_cols
