@@ -36,7 +36,7 @@ JUMPS = ["jump_forward", "jump_forward_04", "jump_forward_05", "jump_sideways", 
 BEYOND = ["pace", "bound", "pronk", "anymal_trot", "anymal_jump", "go1_trot", "go1_jump"]
 TERRAIN = ["trot_onto_platform", "trot_over_beam", "jump_over_gap", "hop_onto_box", "hop_down_from_box",
            "trot_onto_ramp", "trot_up_stairs", "walk_up_stairs", "trot_up_ramp",
-           "anymal_step"]
+           "anymal_step", "trot_down_ramp"]
 ALL = ["walk", "trot", "trot_t1", "trot_t2", "trot_t3", *JUMPS, *BEYOND, *TERRAIN]
 
 
