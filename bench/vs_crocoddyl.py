@@ -14,7 +14,8 @@ Both solutions are checked the same way, at every knot with feet on the ground, 
 same example-robot-data HyQ): the largest ``|tau| / 120``; the friction-cone margin ``mu f_z - |f_xy|`` (mu = 0.4)
 of the contact forces that explain the motion (``M a + h = S^T tau + Jc^T f``, least squares, ``a`` the solution's
 own acceleration); the contact acceleration residual ``|Jc a + Jdot v|`` (0 for rigid contacts); how far a stance
-foot slides; the height of a landing foot at touchdown.
+foot slides; the height of a landing foot at touchdown; the cone margin ``mu L_z - |L_xy|`` of the impulses of every
+touchdown (eq. 19 from the solution's velocities before and after it, least squares; N s).
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from pdircol.model.projected import constraint_jacobian, constraint_jacobian_rate, contact_forces
+from pdircol.model.projected import constraint_jacobian, constraint_jacobian_rate, contact_forces, impact_impulse
 from pdircol.model.robot import load_robot
 from pdircol.ocp.task import load_task
 from pdircol.planner import plan
@@ -43,6 +44,15 @@ CASES = {  # pdircol task, Crocoddyl problem (its examples' parameters, the jump
                    lambda g, x0: g.createJumpingProblem(x0, 0.15, [0.2, 0.0, 0.0], DT, 10, 20)),
     "trot": ("trot", "FDDP", lambda g, x0: g.createTrottingProblem(x0, 0.15, 0.1, DT, 25, 2)),
 }
+
+
+def impulse_margin(r, impacts) -> float:
+    """The smallest ``mu L_z - |L_xy|`` over the impulses of ``impacts``: ``(q, v-, v+, mask after)`` each."""
+    out = np.inf
+    for q, vm, vp, mask in impacts:
+        lam = impact_impulse(r, q, vm, vp, mask)
+        out = min(out, float(np.min(MU * lam[:, 2] - np.hypot(lam[:, 0], lam[:, 1]))))
+    return out
 
 
 def check(r, Q, V, U, A, masks) -> dict:
@@ -91,9 +101,12 @@ def run_crocoddyl(r, name, solver_name, make) -> dict:
     converged = solver.solve(xs, us, 200, False)
     solve_s = time.perf_counter() - t0
     X = np.array(solver.xs)
-    Q, V, U, A, masks = [], [], [], [], []
+    Q, V, U, A, masks, impacts = [], [], [], [], [], []
     for i, m in enumerate(problem.runningModels):
         if m.nu != r.nu:  # a touchdown's impulse model: no time passes, no torque
+            active = set(m.impulses.active_set)
+            after = tuple(f"{f}_impulse" in active for f in FEET)
+            impacts.append((X[i, : r.nq], X[i, r.nq :], X[i + 1, r.nq :], after))
             continue
         Q.append(X[i, : r.nq])
         V.append(X[i, r.nq :])
@@ -104,7 +117,7 @@ def run_crocoddyl(r, name, solver_name, make) -> dict:
     Q, V, U, A = map(np.array, (Q, V, U, A))
     return {"tool": f"Crocoddyl {solver_name}", "converged": bool(converged), "iterations": int(solver.iter),
             "solve_s": solve_s, "build_s": build, "final_x": float(X[-1, 0]),
-            **check(r, Q, V, U, A, masks)}  # fmt: skip
+            "impulse_margin_min_Ns": impulse_margin(r, impacts), **check(r, Q, V, U, A, masks)}  # fmt: skip
 
 
 def run_pdircol(r, task_name) -> dict:
@@ -114,6 +127,10 @@ def run_pdircol(r, task_name) -> dict:
     S, F, _ = tr.knot_rates()
     masks = [tr.contacts[ph] for ph in tr.phase]
     out = check(r, tr.q, tr.v, tr.tau, F[:, r.nv :], masks)
+    impacts = [(tr.q[k + 1], tr.v[k], tr.v[k + 1], tr.contacts[tr.phase[k + 1]]) for k in range(len(tr.t) - 1)
+               if tr.t[k + 1] == tr.t[k] and any(b and not a for a, b in zip(*(tr.contacts[tr.phase[i]]
+                                                                               for i in (k, k + 1)), strict=True))]
+    out["impulse_margin_min_Ns"] = impulse_margin(r, impacts)
     return {"tool": "pdircol (IPOPT)", "converged": p.ok, "iterations": p.report["iterations"],
             "solve_s": p.report["solve_time_s"], "build_s": p.report.get("build_time_s", 0.0),
             "final_x": float(tr.q[-1, 0]), **out}  # fmt: skip
@@ -134,9 +151,11 @@ def main():
                 runs.append(row)
                 print(f"{case:10s} {row['tool']:18s} {row['iterations']:4d} it {row['solve_s']:6.2f} s", flush=True)
     keys = ("converged", "iterations", "final_x", "torque_ratio_max", "cone_margin_min_N", "contact_acc_residual_max",
-            "stance_slide_max_m", "touchdown_height_max_m")  # fmt: skip
+            "stance_slide_max_m", "touchdown_height_max_m", "impulse_margin_min_Ns")  # fmt: skip
     table = ["| problem | tool | solve s (median) | iterations | final x m | max tau / 120 Nm | cone margin min N "
-             "| contact acc. residual m/s^2 | stance foot slide mm | touchdown height mm |", "|---" * 10 + "|"]
+             "| contact acc. residual m/s^2 | stance foot slide mm | touchdown height mm "
+             "| impulse cone margin min N s |",
+             "|---" * 11 + "|"]
     summary = []
     for case in CASES:
         for tool in sorted({row["tool"] for row in runs if row["case"] == case}, reverse=True):
@@ -147,7 +166,8 @@ def main():
             table.append(f"| {case} | {tool} | {med:.3f} | {last['iterations']} | {last['final_x']:.3f} | "
                          f"{last['torque_ratio_max']:.2f} | {last['cone_margin_min_N']:.1f} | "
                          f"{last['contact_acc_residual_max']:.2g} | {1e3 * last['stance_slide_max_m']:.2f} | "
-                         f"{1e3 * last['touchdown_height_max_m']:.2f} |")  # fmt: skip
+                         f"{1e3 * last['touchdown_height_max_m']:.2f} | "
+                         f"{last['impulse_margin_min_Ns']:.2f} |")  # fmt: skip
     print("\n".join(table))
     if args.json:
         meta = {"python": platform.python_version(), "pinocchio": pin.__version__, "repeat": args.repeat}
