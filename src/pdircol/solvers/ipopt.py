@@ -40,6 +40,11 @@ DEFAULT_OPTIONS = {
     # Caps of 3, 0.3 and 0.1: 91.8 / 61.7, 113.7 / 52.4, 118.7 / 56.2.
     "mu_max": 1.0,
     "linear_solver": "mumps",
+    # MUMPS with AMD ordering (its default, 7, picks per matrix): 3-23 % less time per iteration (trot, jump, walk,
+    # bound, stairs, box hop; same run, interleaved), and over the 24 shipped and 26 minimal tasks mean iterations
+    # 116.4 -> 118.5 and 54.4 -> 53.8, solve time in all 90.9 -> 80.9 s and 47.1 -> 40.9 s (all accurate). Before the
+    # impulses' cones it had cost iterations (shipped mean 99.1 -> 117.2).
+    "mumps_pivot_order": 0,
     "print_level": 0,
     "sb": "yes",
 }
