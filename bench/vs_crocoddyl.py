@@ -127,9 +127,7 @@ def run_pdircol(r, task_name) -> dict:
     S, F, _ = tr.knot_rates()
     masks = [tr.contacts[ph] for ph in tr.phase]
     out = check(r, tr.q, tr.v, tr.tau, F[:, r.nv :], masks)
-    impacts = [(tr.q[k + 1], tr.v[k], tr.v[k + 1], tr.contacts[tr.phase[k + 1]]) for k in range(len(tr.t) - 1)
-               if tr.t[k + 1] == tr.t[k] and any(b and not a for a, b in zip(*(tr.contacts[tr.phase[i]]
-                                                                               for i in (k, k + 1)), strict=True))]
+    impacts = [(tr.q[k + 1], tr.v[k], tr.v[k + 1], tr.contacts[tr.phase[k + 1]]) for k in tr.landings()]
     out["impulse_margin_min_Ns"] = impulse_margin(r, impacts)
     return {"tool": "pdircol (IPOPT)", "converged": p.ok, "iterations": p.report["iterations"],
             "solve_s": p.report["solve_time_s"], "build_s": p.report.get("build_time_s", 0.0),

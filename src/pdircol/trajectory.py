@@ -74,6 +74,16 @@ class Trajectory:
             cache[mask] = PhaseDynamics(self.robot, mask)
         return cache[mask]
 
+    def landings(self) -> list[int]:
+        """The pre-impact knot ``k`` of every phase switch where a foot lands (``k + 1``: the post-impact knot, same
+        ``t``, in the new contact set's phase)."""
+        out = []
+        for k in range(len(self.t) - 1):
+            old, new = self.contacts[self.phase[k]], self.contacts[self.phase[k + 1]]
+            if self.t[k + 1] == self.t[k] and any(b and not a for a, b in zip(old, new, strict=True)):
+                out.append(k)
+        return out
+
     def knot_rates(self):
         """``f(x, u)`` at every knot in optimizer coordinates, and contact forces (list of (k,3))."""
         S = np.array([from_pinocchio(q) for q in self.q])
@@ -172,10 +182,8 @@ class Trajectory:
         if stance_dense.any():
             margin = min(margin, float(m_dense[stance_dense].min()))
         impulse = np.inf
-        for k in range(len(self.t) - 1):  # every landing: the impulses of eq. 19 from the plan's v- and v+
-            old, new = self.contacts[self.phase[k]], self.contacts[self.phase[k + 1]]
-            if self.t[k + 1] != self.t[k] or not any(b and not a for a, b in zip(old, new, strict=True)):
-                continue
+        for k in self.landings():  # the impulses of eq. 19 from the plan's v- and v+
+            new = self.contacts[self.phase[k + 1]]
             lam = projected.impact_impulse(r, self.q[k + 1], self.v[k], self.v[k + 1], new)
             for i, j in enumerate(np.flatnonzero(new)):
                 p = P_knots[k + 1, j]

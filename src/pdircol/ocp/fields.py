@@ -16,6 +16,13 @@ def num(value, fld: str, positive: bool = False) -> float:
     return x
 
 
+def flag(value, fld: str) -> bool:
+    """``true`` or ``false`` (TOML booleans only, not 0/1)."""
+    if not isinstance(value, bool):
+        raise TaskError(fld, f"must be true or false, got {value!r}")
+    return value
+
+
 def interval(value, fld: str, allow_scalar: bool = True) -> tuple[float, float]:
     """A number (equality) or ``[lo, hi]`` (``inf``/``-inf`` allowed, TOML spelling ``inf``)."""
     if isinstance(value, list):

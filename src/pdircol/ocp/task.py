@@ -15,7 +15,7 @@ from ..accuracy import Tolerance
 from ..errors import TaskError
 from ..model.friction import DEFAULT_FRICTION, min_normal_force
 from ..model.terrain import FLAT, Terrain
-from .fields import check_keys, interval, num, table
+from .fields import check_keys, flag, interval, num, table
 from .terrain_table import parse_terrain
 
 INF = math.inf
@@ -105,12 +105,6 @@ def _step(value, fld: str) -> tuple[float, float]:
     return lo, hi
 
 
-def _flag(value, fld: str) -> bool:
-    if not isinstance(value, bool):
-        raise TaskError(fld, f"must be true or false, got {value!r}")
-    return value
-
-
 def _torque(value, fld: str) -> float | list[float]:
     return [num(x, fld, True) for x in value] if isinstance(value, list) else num(value, fld, True)
 
@@ -131,7 +125,7 @@ LIMITS = {
     "stance_speed": lambda v, f: num(v, f, True),
     "liftoff_force": lambda v, f: num(v, f, True),
     "impulse_bound": lambda v, f: num(v, f, True),
-    "impulse_friction": lambda v, f: _flag(v, f),
+    "impulse_friction": flag,
     "touchdown_speed": lambda v, f: num(v, f, True),
     "swing_height": num,
     "base_velocity": lambda v, f: num(v, f, True),
@@ -219,18 +213,13 @@ def _parse_phases(phases: dict, nfeet: int):
         knots = None  # derived from the contact sequence (pdircol.ocp.defaults)
     else:
         raise TaskError("phases.nodes", "give the total number of nodes (integer) or one count per phase")
-    uniform = phases.get("uniform_dt", False)
-    if not isinstance(uniform, bool):
-        raise TaskError("phases.uniform_dt", "must be true or false")
-    return masks, knots, uniform
+    return masks, knots, flag(phases.get("uniform_dt", False), "phases.uniform_dt")
 
 
 def _parse_goal(goal_t: dict):
     """``[goal]``: base pose bounds (number = equality, ``[lo, hi]``) and ``equilibrium``."""
     check_keys(goal_t, (*GOAL_KEYS, "equilibrium"), "goal")
-    equilibrium = goal_t.pop("equilibrium", False)
-    if not isinstance(equilibrium, bool):
-        raise TaskError("goal.equilibrium", "must be true or false")
+    equilibrium = flag(goal_t.pop("equilibrium", False), "goal.equilibrium")
     goal = {k: interval(v, f"goal.{k}") for k, v in goal_t.items()}
     for k in ("roll_deg", "pitch_deg"):
         if k in goal and max(abs(goal[k][0]), abs(goal[k][1])) >= 80 and not math.isinf(goal[k][1]):

@@ -6,7 +6,7 @@ import math
 
 from ..errors import TaskError
 from ..model.terrain import FLAT, Box, Gap, Terrain
-from .fields import bounds, check_keys, num
+from .fields import bounds, check_keys, flag, num
 
 INF = math.inf
 
@@ -34,9 +34,7 @@ def parse_terrain(table: dict) -> Terrain:
     if not table:
         return FLAT
     check_keys(table, ("ground", "boxes", "ramps", "gaps", "friction"), "terrain")
-    ground = table.get("ground", True)
-    if not isinstance(ground, bool):
-        raise TaskError("terrain.ground", "must be true or false")
+    ground = flag(table.get("ground", True), "terrain.ground")
     boxes = []
     for i, e in enumerate(_entries(table, "boxes")):
         f = f"terrain.boxes[{i}]"
