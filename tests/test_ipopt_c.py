@@ -66,6 +66,43 @@ def test_hs071_solves_to_the_known_optimum():
         nlp.get_current_iterate()
 
 
+class HS071Exact(HS071):
+    """HS071 with the Hessian of its Lagrangian (lower triangle, row-major)."""
+
+    def hessianstructure(self):
+        return np.tril_indices(4)
+
+    def hessian(self, x, lagrange, obj_factor):
+        H = obj_factor * np.array([[2 * x[3], 0, 0, 0], [x[3], 0, 0, 0], [x[3], 0, 0, 0],
+                                   [2 * x[0] + x[1] + x[2], x[0], x[0], 0]])  # fmt: skip
+        P = np.array([[0, 0, 0, 0], [x[2] * x[3], 0, 0, 0], [x[1] * x[3], x[0] * x[3], 0, 0],
+                      [x[1] * x[2], x[0] * x[2], x[0] * x[1], 0]])  # fmt: skip
+        H = H + lagrange[0] * P + lagrange[1] * 2 * np.eye(4)
+        return H[np.tril_indices(4)]
+
+
+def test_exact_hessian_callback_matches_cyipopt():
+    """With a ``hessian`` callback IPOPT runs its exact-Hessian Newton method: HS071 in IPOPT's documented 8
+    iterations, every iterate the same as through cyipopt."""
+    import cyipopt
+
+    runs = []
+    for cls in (ipopt_c.Problem, cyipopt.Problem):
+        obj = HS071Exact()
+        nlp = cls(n=4, m=2, problem_obj=obj, lb=np.ones(4), ub=np.full(4, 5.0), cl=[25.0, 40.0], cu=[2e19, 40.0])
+        obj.nlp = nlp
+        for k, v in {"tol": 1e-10, "print_level": 0, "sb": "yes"}.items():
+            nlp.add_option(k, v)
+        x, info = nlp.solve([1.0, 5.0, 5.0, 1.0])
+        assert info["status"] == 0
+        np.testing.assert_allclose(x, [1.0, 4.742999643, 3.821149978, 1.379408293], rtol=1e-6, atol=1e-6)
+        runs.append(np.array(obj.iterates))
+    assert len(runs[0]) == len(runs[1]) <= 10
+    np.testing.assert_allclose(runs[0], runs[1], rtol=1e-12, atol=1e-14)
+    with pytest.raises(ValueError, match="hessian callback"):
+        hs071()[1].add_option("hessian_approximation", "exact")
+
+
 def test_options_dispatch():
     _, nlp = hs071()
     nlp.add_option("max_iter", 3)  # int option

@@ -12,6 +12,7 @@ from test_transcription import _fd_check
 
 from pdircol.accuracy import terrain_penetration
 from pdircol.errors import TaskError
+from pdircol.model.coordinates import to_pinocchio
 from pdircol.model.terrain import EDGE_MARGIN, SMOOTH_SHIFT, Box, Gap, Terrain
 from pdircol.ocp.task import load_task, parse_task
 from pdircol.planner import build
@@ -113,6 +114,45 @@ def test_bad_terrain_input_names_the_field(terrain, field, message):
 def test_start_over_a_gap_and_a_goal_without_ground_are_rejected(terrain, message):
     with pytest.raises(TaskError, match=message):
         build(parse_task(_doc(**terrain)))
+
+
+def test_in_foothold_region_agrees_with_the_regions():
+    """The vectorised test of :meth:`Terrain.in_foothold_region` against :meth:`Terrain.region` point by point."""
+    t = Terrain(boxes=(Box((0.3, 0.6), (-1.0, 1.0), 0.1), Box((0.6, 0.9), (-0.5, 0.5), 0.2, 0.05)),
+                gaps=(Gap((1.2, 1.5), (-np.inf, np.inf)),))  # fmt: skip
+    rng = np.random.default_rng(3)
+    px, py = rng.uniform(-0.2, 1.8, 2000), rng.uniform(-1.2, 1.2, 2000)
+    ok = t.in_foothold_region(px, py)
+    for x, y, k in zip(px, py, ok, strict=True):
+        r = t.region(float(x), float(y))
+        inside = r is not None and r.x[0] <= x <= r.x[1] and r.y[0] <= y <= r.y[1]
+        assert k == inside, (x, y)
+    assert 0.2 < ok.mean() < 0.9
+
+
+def _walk(gap_x, goal_x):
+    return parse_task({"name": "w", "robot": {"model": "hyq", "feet": FEET},
+                       "phases": {"contacts": ["1111", "1110", "1111", "1011", "1111", "1101", "1111", "0111", "1111"]},
+                       "goal": {"x": goal_x, "y": 0.0, "yaw_deg": 0.0}, "limits": {"torque": 120.0, "friction": 0.5},
+                       "terrain": {"gaps": [{"x": gap_x}]}})  # fmt: skip
+
+
+def test_the_goal_moves_where_its_final_feet_have_a_surface():
+    """The final joints are the standing ones, so the final feet move rigidly with the base. A walk to x >= 0.15
+    before a gap at x = 0.57 would put the front feet at x = 0.52, inside the gap's edge margin: the guess's goal moves
+    on (to where the front feet stand beyond the gap), instead of a problem IPOPT took its 1000 iterations (88 s) to
+    fail on; an equality goal there is a one-line error."""
+    robot, tr = build(_walk([0.57, 0.75], [0.15, float("inf")]))
+    target = tr.bounds.goal_target
+    feet = robot.foot_positions(to_pinocchio(target))
+    assert np.all(tr.task.terrain.in_foothold_region(feet[:, 0], feet[:, 1]))
+    assert feet[:2, 0].min() >= 0.75 + EDGE_MARGIN - 1e-9 and target[0] == pytest.approx(0.445, abs=0.006)
+    assert target[1] == 0.0 and "the guess's goal is at x=0.44" in tr.bounds.notes[0]
+    _, tr = build(_walk([0.70, 0.75], [0.15, float("inf")]))  # room before the gap: the goal stays where it was
+    assert tr.bounds.notes == [] and tr.bounds.goal_target[0] == pytest.approx(0.15)
+    with pytest.raises(TaskError, match=r"no surface under lf_foot at the goal .* nor with the base anywhere") as e:
+        build(_walk([0.57, 0.75], 0.15))
+    assert e.value.field == "goal"
 
 
 def test_flat_ground_is_bit_for_bit_what_it_was():

@@ -264,6 +264,9 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
     mesh, y0 = start_from(task, robot, start) if start is not None else (None, None)
     tr = Transcription(task, robot, mesh, constraints, costs)
     task = tr.task  # with the footholds on terrain
+    if progress:
+        for line in tr.bounds.notes:
+            print(f"pdircol: note: {line}", file=sys.stderr)
     opts = solver_options(task, options)
     first = WARM_START_OPTIONS | opts if start is not None else opts
     # a Plan of the same problem size on the same mesh: its IPOPT multipliers too (the re-plan case)
@@ -278,7 +281,8 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
     accurate = bool(interval_ratios(task, traj, errors).max(initial=0.0) <= 1.0)
     extra = {"robot": task.robot, "warm_start": None if isinstance(start, Plan) or start is None else str(start),
              "friction": task.friction, "refinement": rounds, "accuracy": task.accuracy.as_dict(),
-             "limits_used": limits_used(task, robot), "assumptions": list(robot.assumptions)}  # fmt: skip
+             "limits_used": limits_used(task, robot),
+             "assumptions": list(robot.assumptions) + tr.bounds.notes}  # fmt: skip
     if not task.terrain.flat:
         extra["terrain"] = task.terrain.as_dict()
         extra["footholds"] = footholds_report(task, robot.feet)

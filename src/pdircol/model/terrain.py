@@ -200,6 +200,20 @@ class Terrain:
                 y_lo = max(y_lo, value)
         return Region((x_lo, x_hi), (y_lo, y_hi), 0.0, -1)
 
+    def in_foothold_region(self, px, py, margin: float = EDGE_MARGIN) -> np.ndarray:
+        """Whether each point lies in a foothold region (:meth:`region`): on a box or ramp at least ``margin`` inside
+        its edges, or on the ground at least ``margin`` away from every box and gap."""
+        px, py = np.broadcast_arrays(np.asarray(px, dtype=float), np.asarray(py, dtype=float))
+        ok = np.zeros(px.shape, dtype=bool)
+        for b in self.boxes:
+            ok |= b.contains(px, py, -margin)
+        if self.ground:
+            free = np.ones(px.shape, dtype=bool)
+            for o in (*self.boxes, *self.gaps):
+                free &= ~o.contains(px, py, margin)
+            ok |= free
+        return ok
+
     def nearest_foothold(self, px: float, py: float, margin: float = EDGE_MARGIN) -> tuple[float, float]:
         """The point nearest to ``(px, py)`` inside some foothold region (the point itself if it is in one)."""
         candidates = []

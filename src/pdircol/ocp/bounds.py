@@ -10,7 +10,8 @@ import numpy as np
 from ..model.coordinates import from_pinocchio
 from ..model.projected import constraint_jacobian
 from ..model.robot import Robot
-from .footholds import goal_attitude
+from ..model.terrain import EDGE_MARGIN
+from .footholds import goal_attitude, goal_on_surfaces
 from .layout import Layout
 from .task import GOAL_KEYS, Task
 
@@ -67,6 +68,13 @@ class Bounds:
                 hi[sf[i]] = min(hi[sf[i]], b)
         self.lo, self.hi = lo, hi
         target = np.clip(s_stand, lo[sf], hi[sf])
+        self.notes: list[str] = []  # what the goal's guess assumed, one line each
         if not task.terrain.flat:
+            moved = goal_on_surfaces(task.terrain, robot, target, lo[sf], hi[sf], task.contacts[-1])
+            if moved[0] != target[0] or moved[1] != target[1]:
+                self.notes.append(f"the guess's goal is at x={moved[0]:.3f}, y={moved[1]:.3f} (at x={target[0]:.3f}, "
+                                  f"y={target[1]:.3f} a final foot would stand on no surface or within "
+                                  f"{EDGE_MARGIN * 100:.0f} cm of an edge)")  # fmt: skip
+            target = moved
             target = np.clip(goal_attitude(task.terrain, robot, target), lo[sf], hi[sf])
         self.goal_target = target

@@ -16,7 +16,7 @@ import pinocchio as pin
 
 from ..errors import TaskError
 from ..model.coordinates import from_pinocchio, to_pinocchio
-from ..model.terrain import Region, Terrain
+from ..model.terrain import EDGE_MARGIN, Region, Terrain
 from .layout import Layout
 
 
@@ -108,6 +108,46 @@ def goal_attitude(terrain: Terrain, robot, target: np.ndarray) -> np.ndarray:
             out[3:5] = onto_plane(terrain, robot, out, *plane)[3:5]
         except TaskError:  # straddling a ramp's edge: level
             pass
+    return out
+
+
+GOAL_SEARCH_RADIUS = 1.0  # m, how far within the goal's x, y the base may move to put its final feet on surfaces
+GOAL_SEARCH_STEP = 0.005  # m
+
+
+def goal_on_surfaces(terrain: Terrain, robot, target: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                     stance) -> np.ndarray:  # fmt: skip
+    """The goal pose ``target`` moved, within the goal's x, y bounds ``lo[:2], hi[:2]``, to the nearest position
+    (5 mm grid, up to 1 m away) at which every final stance foot (``stance`` mask) is in a foothold region.
+
+    The final joints are the standing ones, so the final feet move rigidly with the base: a final foothold moved
+    off its nominal place (into a gap's or box's edge margin) would leave no base position in the goal, and IPOPT
+    would spend its iteration limit finding the problem infeasible. A :class:`TaskError` if there is none."""
+    level = target.copy()
+    level[3:5] = 0.0
+    P = robot.foot_positions(to_pinocchio(level))[np.asarray(stance, dtype=bool), :2]
+    if not len(P) or np.all(terrain.in_foothold_region(P[:, 0], P[:, 1])):
+        return target
+    n = round(GOAL_SEARCH_RADIUS / GOAL_SEARCH_STEP)
+    r = GOAL_SEARCH_STEP * np.arange(-n, n + 1)  # with an exact 0 (an equality goal)
+    dx, dy = (np.ravel(a) for a in np.meshgrid(r, r))
+    keep = ((target[0] + dx >= lo[0]) & (target[0] + dx <= hi[0]) & (target[1] + dy >= lo[1])
+            & (target[1] + dy <= hi[1]) & (dx * dx + dy * dy <= GOAL_SEARCH_RADIUS**2))  # fmt: skip
+    dx, dy = dx[keep], dy[keep]
+    ok = np.ones(dx.shape, dtype=bool)
+    for x, y in P:
+        ok &= terrain.in_foothold_region(x + dx, y + dy)
+    if not np.any(ok):
+        names = [robot.feet[j] for j, m in enumerate(stance) if m]
+        j = int(np.argmin(terrain.in_foothold_region(P[:, 0], P[:, 1])))
+        raise TaskError("goal", f"no surface under {names[j]} at the goal (x={P[j, 0]:.2f}, y={P[j, 1]:.2f}), nor "
+                        f"with the base anywhere within {GOAL_SEARCH_RADIUS:g} m in the goal's x, y (a final foot "
+                        f"needs a surface at least {EDGE_MARGIN * 100:.0f} cm from its edges); move the goal or the "
+                        "terrain")  # fmt: skip
+    i = np.flatnonzero(ok)[np.argmin(dx[ok] ** 2 + dy[ok] ** 2)]
+    out = target.copy()
+    out[0] += dx[i]
+    out[1] += dy[i]
     return out
 
 

@@ -6,9 +6,8 @@ the ~10^5 Jacobian nonzeros of our NLPs costs as much as computing the Jacobian.
 assignment (a memcpy) into a view of IPOPT's buffer.
 
 It uses the very ``libipopt`` that cyipopt loads (the one cyipopt-wheels ships in ``cyipopt_wheels.libs``), so the
-algorithm and its numbers are the same as through cyipopt. Only first derivatives: the Hessian of the Lagrangian
-must be approximated (``hessian_approximation=limited-memory``, set by default as cyipopt does without a
-``hessian`` callback).
+algorithm and its numbers are the same as through cyipopt. Without a ``hessian`` callback the Hessian of the
+Lagrangian is approximated by IPOPT (``hessian_approximation=limited-memory``, set by default as cyipopt does).
 
 :func:`problem_class` chooses the backend: this binding when the library is found, else ``cyipopt.Problem``;
 the environment variable ``PDIRCOL_IPOPT=cyipopt`` forces cyipopt, ``PDIRCOL_IPOPT_LIB=PATH`` names the library.
@@ -230,8 +229,17 @@ def _eval_jac_g(p, n, x, new_x, m, nele_jac, iRow, jCol, values):
     return True
 
 
-def _eval_h(*args):  # L-BFGS only: IPOPT never asks for the Hessian of the Lagrangian
-    return False
+def _eval_h(p, n, x, new_x, obj_factor, m, lam, new_lambda, nele_hess, iRow, jCol, values):
+    if p._hessian is None or nele_hess == 0:
+        return p._hessian is not None
+    if not values:  # structure query: the lower triangle
+        rows, cols = p._hessian_structure
+        np.ctypeslib.as_array(iRow, shape=(nele_hess,))[:] = rows
+        np.ctypeslib.as_array(jCol, shape=(nele_hess,))[:] = cols
+        return True
+    mult = _view(lam, m).copy() if m > 0 else np.zeros(0)
+    _put(values, nele_hess, p._hessian(_view(x, n).copy(), mult, float(obj_factor)), "hessian")
+    return True
 
 
 def _intermediate(p, alg_mod, iter_count, obj_value, inf_pr, inf_du, barrier, d_norm, regularization_size, alpha_du,
@@ -247,7 +255,7 @@ _CB_F = _EVAL_F(_guarded(_eval_f))
 _CB_GRAD_F = _EVAL_GRAD_F(_guarded(_eval_grad_f))
 _CB_G = _EVAL_G(_guarded(_eval_g))
 _CB_JAC_G = _EVAL_JAC_G(_guarded(_eval_jac_g))
-_CB_H = _EVAL_H(_eval_h)
+_CB_H = _EVAL_H(_guarded(_eval_h))
 _CB_INTERMEDIATE = _INTERMEDIATE(_guarded(_intermediate))
 
 
@@ -256,10 +264,11 @@ def _ptr(a: np.ndarray):
 
 
 class Problem:
-    """``cyipopt.Problem`` for first-derivative NLPs: ``problem_obj`` has ``objective(x)``, ``gradient(x)``,
-    ``constraints(x)``, ``jacobian(x)`` (nonzero values), ``jacobianstructure()`` (rows, cols; dense if absent)
-    and optionally ``intermediate(alg_mod, iter_count, obj_value, inf_pr, inf_du, barrier, d_norm,
-    regularization_size, alpha_du, alpha_pr, ls_trials)`` (return False to stop)."""
+    """``cyipopt.Problem``: ``problem_obj`` has ``objective(x)``, ``gradient(x)``, ``constraints(x)``,
+    ``jacobian(x)`` (nonzero values), ``jacobianstructure()`` (rows, cols; dense if absent), optionally
+    ``hessian(x, lagrange, obj_factor)`` with ``hessianstructure()`` (the lower triangle's rows, cols) and
+    ``intermediate(alg_mod, iter_count, obj_value, inf_pr, inf_du, barrier, d_norm, regularization_size, alpha_du,
+    alpha_pr, ls_trials)`` (return False to stop)."""
 
     def __init__(self, n, m, problem_obj=None, lb=None, ub=None, cl=None, cu=None):
         lib = _library()
@@ -275,6 +284,7 @@ class Problem:
         self._constraints = getattr(obj, "constraints", None)
         self._jacobian = getattr(obj, "jacobian", None)
         self._intermediate = getattr(obj, "intermediate", None)
+        self._hessian = getattr(obj, "hessian", None)
         if self._objective is None or self._gradient is None:
             raise ValueError('Both the "objective" and "gradient" callbacks must be defined.')
         if m > 0 and (self._constraints is None or self._jacobian is None):
@@ -288,6 +298,14 @@ class Problem:
             rows, cols = (a.astype(np.int32).reshape(-1) for a in np.unravel_index(np.arange(m * n), (m, n)))
         self._rows, self._cols = rows, cols
         self.n, self.m = n, m
+        self._hessian_structure = (np.zeros(0, np.int32),) * 2
+        if self._hessian is not None:
+            hr, hc = obj.hessianstructure()
+            hr = np.ascontiguousarray(hr, dtype=np.int32).reshape(-1)
+            hc = np.ascontiguousarray(hc, dtype=np.int32).reshape(-1)
+            if hr.size != hc.size or (hr.size and (hr.min() < 0 or hr.max() >= n or np.any(hc > hr) or hc.min() < 0)):
+                raise ValueError("hessianstructure: rows and columns of the lower triangle, in range")
+            self._hessian_structure = (hr, hc)
 
         def bounds(lo, hi, k, what):
             lo = np.full(k, -INF) if lo is None else np.array(lo, dtype=np.float64).reshape(-1)
@@ -300,7 +318,8 @@ class Problem:
         if m > 0 and cl is None and cu is None:
             raise ValueError("Neither cl nor cu defined. At least one should be defined.")
         cl, cu = bounds(cl, cu, m, "constraint")
-        handle = lib.CreateIpoptProblem(n, _ptr(lb), _ptr(ub), m, _ptr(cl), _ptr(cu), int(rows.size), 0, 0,
+        handle = lib.CreateIpoptProblem(n, _ptr(lb), _ptr(ub), m, _ptr(cl), _ptr(cu), int(rows.size),
+                                        int(self._hessian_structure[0].size), 0,
                                         _CB_F, _CB_G, _CB_GRAD_F, _CB_JAC_G, _CB_H)  # fmt: skip
         if not handle:
             raise RuntimeError("Failed to create NLP problem. Make sure inputs are okay!")
@@ -309,7 +328,8 @@ class Problem:
         lib.SetIntermediateCallback(self._nlp, _CB_INTERMEDIATE)
         self._exception: BaseException | None = None
         self._in_solve = False  # IPOPT <= 3.14.11 crashes in GetIpoptCurrentIterate outside IpoptSolve
-        self.add_option("hessian_approximation", "limited-memory")
+        if self._hessian is None:
+            self.add_option("hessian_approximation", "limited-memory")
 
     def _structure(self):
         return self._rows, self._cols
@@ -322,8 +342,9 @@ class Problem:
         """Set an IPOPT option: a ``str`` value for string options, an ``int`` for integer options (retried as
         a number if IPOPT declares the option a Number), a ``float`` for numbers."""
         key = keyword.encode() if isinstance(keyword, str) else bytes(keyword)
-        if key == b"hessian_approximation" and val not in ("limited-memory", b"limited-memory"):
-            raise ValueError("pdircol.solvers.ipopt_c supports hessian_approximation=limited-memory only")
+        if key == b"hessian_approximation" and self._hessian is None and val not in ("limited-memory",
+                                                                                     b"limited-memory"):
+            raise ValueError("hessian_approximation=exact needs a hessian callback")
         lib = self._lib
         if isinstance(val, str | bytes):
             ok = lib.AddIpoptStrOption(self._nlp, key, val.encode() if isinstance(val, str) else val)
