@@ -80,3 +80,17 @@ def test_report_lists_the_limits_used(jump_plan):
     assert {"knots", "swing_height", "touchdown_speed"} <= set(used["derived"])
     assert used["swing_height"] == pytest.approx(0.08 * 0.578, rel=1e-2)
     assert used["accuracy"]["position_m"] == 2e-3 and used["accuracy"]["max_rounds"] >= 1
+
+
+def test_planted_feet_accept_a_goal_they_can_hold():
+    """Feet in stance in every phase place the final base (standing joints): a front foot stepping in place, the
+    base ending at the start, is accepted, yaw free or given; 5 cm ahead is refused (tests/test_faults.py)."""
+    from pdircol.ocp.prechecks import check_planted_feet
+    from pdircol.planner import build
+
+    for goal in ({"x": [-0.005, 0.005], "y": 0.0, "yaw_deg": 0.0}, {"x": [-0.005, 0.005], "y": 0.0}):
+        task = parse_task({"name": "p", "robot": {"model": "hyq", "feet": ["lf_foot", "rf_foot", "lh_foot", "rh_foot"]},
+                           "phases": {"contacts": ["1111", "0111", "1111"]}, "goal": goal,
+                           "limits": {"torque": 120.0}})  # fmt: skip
+        robot, tr = build(task)
+        check_planted_feet(tr.task, robot)

@@ -53,6 +53,9 @@ TASK_CASES = [  # (task file text, what the one line names)
     (sub("x = [0.2, inf]", "z = [2.0, inf]"), "goal.z: z >= 2 m is out of reach"),  # HyQ's legs: 1.2 m at most
     (sub(CONTACTS, 'contacts = ["1111", "0111", "1111"]').replace("x = [0.2, inf]", "x = [2.0, inf]"),
      "goal: out of reach of rf_foot: it is in stance in every phase"),  # it stays at x = 0.37 m
+    (sub(CONTACTS, 'contacts = ["1111", "0111", "1111", "1011", "1111"]').replace("x = [0.2, inf]",
+                                                                                 "x = [0.05, inf]"),
+     "goal: lh_foot, rh_foot never lift (in stance in every phase) and the final joints are the standing ones"),
     (sub("friction = 0.4", "friction = 1e-6"), "limits.friction: the ground's friction (mu = 1e-06) can move"),
     (sub("torque = 120.0", "torque = -1.0"), "limits.torque"),
     (sub("torque = 120.0", "torque = [120.0, 120.0]"), "limits.torque: needs one number or 12"),

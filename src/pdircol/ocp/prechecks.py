@@ -44,10 +44,18 @@ def check_reach(task: Task, robot: Robot) -> None:
                         f"highest surface is at {top:.2f} m)")  # fmt: skip
 
 
+PLANTED_SLACK = 0.01  # m, beyond the stance drift: the guard and penetration tolerances, round-off
+
+
 def check_planted_feet(task: Task, robot: Robot) -> None:
-    """Reject a goal out of reach of a foot that never lifts (in stance in every phase): it stays where it stood
-    (within ``limits.stance_drift``), and no posture puts the base origin farther than :attr:`Robot.reach` from it.
-    Sound; without it such a goal costs IPOPT its iteration limit."""
+    """Reject a goal out of reach of the feet that never lift (in stance in every phase): they stay where they stood
+    (within ``limits.stance_drift``).
+
+    Sound: no posture puts the base origin farther than :attr:`Robot.reach` from such a foot. And the final joints
+    are the standing ones, so with three or more final stance feet on one level surface (flat ground, or level
+    surfaces all of one height) the final base is level and rigidly placed by them: ``base_xy = p_j - R(yaw) o_j``
+    (``o_j`` the foot's standing offset) for a yaw in the goal's range. Without it such a goal costs IPOPT its
+    iteration limit (a HyQ stepping only its front feet to x >= 0.05: 1000 iterations, 26 s)."""
     planted = [j for j in range(robot.nfeet) if all(m[j] for m in task.contacts)]
     if not planted or not ({"x", "y"} & set(task.goal)):
         return
@@ -57,6 +65,30 @@ def check_planted_feet(task: Task, robot: Robot) -> None:
             raise TaskError("goal", f"out of reach of {robot.feet[j]}: it is in stance in every phase, so it stays "
                             f"at x={feet[j, 0]:.2f}, y={feet[j, 1]:.2f} m, and the base can end at most "
                             f"{robot.reach:.2f} m from it; let it swing in a phase or move the goal")  # fmt: skip
+    t = task.terrain
+    levels = {0.0} if t.ground else set()
+    levels |= {b.height for b in t.boxes}
+    if sum(task.contacts[-1]) < 3 or len(levels) > 1 or any(b.rise for b in t.boxes):
+        return
+    lo, hi = task.goal.get("yaw_deg", (-math.inf, math.inf))
+    if not (math.isfinite(lo) and math.isfinite(hi)) or hi - lo >= 360.0:
+        lo, hi = 0.0, 360.0
+    yaw = np.radians(np.linspace(lo, hi, 3601))
+    offsets = robot.foot_positions(robot.q_stand)[planted, :2] - robot.q_stand[:2]  # standing: level, yaw 0
+    c, s_ = np.cos(yaw), np.sin(yaw)
+    worst = np.zeros(yaw.size)
+    for p, (ox, oy) in zip(feet[planted, :2], offsets, strict=True):
+        bx, by = p[0] - (c * ox - s_ * oy), p[1] - (s_ * ox + c * oy)
+        worst = np.maximum(worst, [goal_distance(task, x, y) for x, y in zip(bx, by, strict=True)])
+    i = int(np.argmin(worst))
+    if worst[i] > task.stance_drift + PLANTED_SLACK:
+        names = ", ".join(robot.feet[j] for j in planted)
+        bx = feet[planted[0], 0] - (c[i] * offsets[0, 0] - s_[i] * offsets[0, 1])
+        by = feet[planted[0], 1] - (s_[i] * offsets[0, 0] + c[i] * offsets[0, 1])
+        raise TaskError("goal", f"{names} never lift (in stance in every phase) and the final joints are the standing "
+                        f"ones, so those feet place the final base: at best x={bx:.2f}, y={by:.2f} (yaw "
+                        f"{math.degrees(yaw[i]):.1f} deg), {worst[i]:.2f} m from the goal's x, y; let them swing in a "
+                        "phase or move the goal")  # fmt: skip
 
 
 def check_friction_reach(task: Task, robot: Robot) -> None:
