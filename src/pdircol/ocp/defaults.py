@@ -32,7 +32,7 @@ import numpy as np
 from ..model.friction import DEFAULT_FRICTION, min_normal_force
 from ..model.robot import Robot
 from .budget import check_first_mesh
-from .prechecks import check_friction_reach, check_planted_feet, check_reach
+from .prechecks import check_final_pose, check_friction_reach, check_planted_feet, check_reach
 from .task import Task, check_feasibility
 
 PHASE_DURATION_T = 0.5  # x T
@@ -82,6 +82,7 @@ def resolve(task: Task, robot: Robot) -> Task:
     check_feasibility(out)
     check_reach(out, robot)
     check_planted_feet(out, robot)
+    check_final_pose(out, robot)
     check_friction_reach(out, robot)
     check_first_mesh(out, 2 * robot.nv, robot.nu)
     return out

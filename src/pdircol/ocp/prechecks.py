@@ -45,6 +45,41 @@ def check_reach(task: Task, robot: Robot) -> None:
 
 
 PLANTED_SLACK = 0.01  # m, beyond the stance drift: the guard and penetration tolerances, round-off
+FINAL_POSE_SLACK = (0.01, 0.5)  # m, deg: the final base's height and tilt, beyond the stance tolerances
+
+
+def _final_level(task: Task) -> float | None:
+    """The height of the one level surface the final stance feet stand on, if the final phase has three or more of
+    them and every surface is level at one height (flat ground, or boxes all of one height without ground); else
+    None. The final joints are the standing ones, so the final base pose is then the standing pose on it."""
+    t = task.terrain
+    levels = ({0.0} if t.ground else set()) | {b.height for b in t.boxes}
+    if sum(task.contacts[-1]) < 3 or len(levels) != 1 or any(b.rise for b in t.boxes):
+        return None
+    return levels.pop()
+
+
+def check_final_pose(task: Task, robot: Robot) -> None:
+    """Reject a goal height, roll or pitch that the final standing pose cannot take: with three or more final stance
+    feet on one level surface and the standing joints, the base ends at the standing height over it, level (sound,
+    within :data:`FINAL_POSE_SLACK`). Without it IPOPT spends its iteration limit (HyQ's trot with z = 0.65: 29 s)."""
+    h = _final_level(task)
+    if h is None or not ({"z", "roll_deg", "pitch_deg"} & set(task.goal)):
+        return
+    feet = robot.foot_positions(robot.q_stand)
+    rpy = np.degrees(pin.rpy.matrixToRpy(pin.Quaternion(robot.q_stand[3:7]).toRotationMatrix()))
+    want = {"z": h + robot.q_stand[2] - float(feet[:, 2].mean()), "roll_deg": rpy[0], "pitch_deg": rpy[1]}
+    for key, value in want.items():
+        if key not in task.goal:
+            continue
+        lo, hi = task.goal[key]
+        slack = FINAL_POSE_SLACK[0] if key == "z" else FINAL_POSE_SLACK[1]
+        if value < lo - slack or value > hi + slack:
+            unit = "m" if key == "z" else "deg"
+            raise TaskError(f"goal.{key}", f"the final joints are the standing ones, so with the final feet on the "
+                            f"{'ground' if h == 0 else 'surface'} the base ends at {key} = {value:.3f} {unit}, not "
+                            f"{lo:g}" + (f"..{hi:g}" if hi != lo else "") + f"; give {key} = {value:.3f} or leave "
+                            "it out")  # fmt: skip
 
 
 def check_planted_feet(task: Task, robot: Robot) -> None:
@@ -65,10 +100,7 @@ def check_planted_feet(task: Task, robot: Robot) -> None:
             raise TaskError("goal", f"out of reach of {robot.feet[j]}: it is in stance in every phase, so it stays "
                             f"at x={feet[j, 0]:.2f}, y={feet[j, 1]:.2f} m, and the base can end at most "
                             f"{robot.reach:.2f} m from it; let it swing in a phase or move the goal")  # fmt: skip
-    t = task.terrain
-    levels = {0.0} if t.ground else set()
-    levels |= {b.height for b in t.boxes}
-    if sum(task.contacts[-1]) < 3 or len(levels) > 1 or any(b.rise for b in t.boxes):
+    if _final_level(task) is None:
         return
     lo, hi = task.goal.get("yaw_deg", (-math.inf, math.inf))
     if not (math.isfinite(lo) and math.isfinite(hi)) or hi - lo >= 360.0:
