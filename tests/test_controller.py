@@ -163,3 +163,38 @@ def test_saturated_fraction_counts_only_commands_beyond_the_limit():
     m = track_metrics(log, fell=False)
     assert m["tau_saturated_fraction"] == pytest.approx(2 / 8)
     assert m["tau_abs_max"] == 120.0 and m["tau_commanded_abs_max"] == 150.0
+
+
+def test_foot_placement_moves_the_swing_foot_to_the_capture_point(hyq):
+    """A base moving 0.2 m/s faster sideways than planned: the swinging foot's reference lands sqrt(h/g) * 0.2 m
+    aside (to first order of the legs' least-squares step), keeps that offset through its next stance, and the
+    stance feet stay where they are; no velocity error, no change."""
+    from pdircol.control.footstep import FootPlacement
+
+    t = np.arange(126) * 0.004  # 250 Hz, 0.5 s
+    contact = np.ones((t.size, 4), dtype=bool)
+    contact[(t > 0.1) & (t < 0.4), 0] = False  # lf_foot swings from 0.1 to 0.4 s
+    fp = FootPlacement(hyq, t, contact)
+    q, v = hyq.q_stand.copy(), np.zeros(hyq.nv)
+    ref = (hyq.q_stand.copy(), np.zeros(hyq.nv), np.zeros(hyq.nu), contact[50])
+    fp.update(0.2, q, v, ref)
+    assert fp.apply(ref)[0] is ref[0] and not np.any(fp.dq)  # on plan: the plan's references
+    v[1] = 0.2  # base frame = world frame here (level, yaw 0)
+    P0 = hyq.foot_positions(hyq.q_stand)
+    for k in range(t.size - 1):
+        fp.update(float(t[k]), q, v, (ref[0], ref[1], ref[2], contact[k]))
+    shift = hyq.foot_positions(fp.apply(ref)[0]) - P0
+    expected = np.sqrt(fp.height / hyq.gravity) * 0.2
+    np.testing.assert_allclose(shift[0, :2], [0.0, expected], atol=0.1 * expected)
+    np.testing.assert_allclose(shift[1:], 0.0, atol=1e-12)
+    fp.update(0.5, q, v * 0, (ref[0], ref[1], ref[2], contact[-1]))  # stance again: the foot stays where it landed
+    np.testing.assert_allclose(hyq.foot_positions(fp.apply(ref)[0])[0] - P0[0], shift[0], atol=1e-12)
+
+
+def test_foot_placement_keeps_the_shipped_jump_tracking(jump_plan, hyq):
+    """With foot placement the jump (all four feet re-aimed in the flight) still lands and holds within 2 cm."""
+    from pdircol.tracking import track
+
+    _, out = jump_plan
+    m = track(str(out), TrackOptions(foot_placement=True), progress=False, plot=False)
+    assert not m["fell"] and m["base_pos_err_final_m"] < 0.02 and m["base_rot_err_max_deg"] < 5

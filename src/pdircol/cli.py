@@ -108,6 +108,8 @@ def _parser() -> argparse.ArgumentParser:
     tr.add_argument("--noise", type=float, default=0.0, metavar="SIGMA",
                     help="state-estimate noise: base pose std SIGMA (m, rad), base velocity std 10*SIGMA")  # fmt: skip
     tr.add_argument("--no-feedback", action="store_true", help="feed-forward + joint PD only (the baseline)")
+    tr.add_argument("--foot-placement", action="store_true", help="swing feet land at the capture point of the base's "
+                    "velocity error (beyond the paper's controller; pdircol.control.footstep)")  # fmt: skip
     tr.add_argument("--hold", type=float, default=1.0, help="seconds of holding the final posture (default 1)")
     tr.add_argument("--seed", type=int, default=0, help="seed of the noise")
     tr.add_argument("--no-plot", action="store_true", help="skip track.png")
@@ -275,6 +277,7 @@ def _cmd_track(args) -> int:
     opts = TrackOptions(
         mass_scale=args.mass_scale, friction=args.friction, push=Push.parse(args.push) if args.push else None,
         noise=args.noise, feedback=not args.no_feedback, seed=args.seed, hold=args.hold,
+        foot_placement=args.foot_placement,
     )  # fmt: skip
     m = track(args.dir, opts, progress=not args.quiet, plot=not args.no_plot)
     off = m["base_pos_err_final_m"] > OFF_PLAN_M or m["base_rot_err_final_deg"] > OFF_PLAN_DEG

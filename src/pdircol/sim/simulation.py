@@ -18,6 +18,7 @@ import pinocchio as pin
 
 from .. import rundir
 from ..control.controller import CONTROL_RATE_HZ, PD_RATE_HZ, Gains, PlanReference, WholeBodyController
+from ..control.footstep import FootPlacement
 from ..errors import PdircolError
 from ..model.coordinates import base_rotation
 from ..model.robot import Robot
@@ -56,6 +57,7 @@ class TrackOptions:
     push: Push | None = None
     noise: float = 0.0  # std of the base-pose estimate (m, rad); base-velocity estimate gets 10x (m/s, rad/s)
     feedback: bool = True  # False: feed-forward + joint PD only (the baseline)
+    foot_placement: bool = False  # swing feet land at the capture point (pdircol.control.footstep)
     seed: int = 0
     hold: float = 1.0  # s of holding the final posture after the plan
     gains: Gains = field(default_factory=Gains)
@@ -139,6 +141,7 @@ def simulate(robot: Robot, ref: PlanReference, opts: TrackOptions, progress: boo
     model = sim.model
     data = mujoco.MjData(model)
     ctrl = WholeBodyController(robot, ref, opts.gains, feedback=opts.feedback)
+    steps = FootPlacement(robot, ref.t, ref.contact) if opts.foot_placement else None
     rng = np.random.default_rng(opts.seed)
     q0 = ref.at(0.0)[0]
     sim.set_state(data, q0, np.zeros(robot.nv))
@@ -163,6 +166,10 @@ def simulate(robot: Robot, ref: PlanReference, opts: TrackOptions, progress: boo
         q, v = sim.get_state(data)
         qm, vm = _estimate(q, v, opts.noise, rng)
         ref_t = ref.at(t)
+        if steps is not None:
+            if step % every == 0:
+                steps.update(t, qm, vm, ref_t)
+            ref_t = steps.apply(ref_t)
         if step % every == 0:
             u, phi = ctrl.high_rate(t, qm, vm, ref_t)
         pd = ctrl.joint_pd(t, qm, vm, ref_t)
