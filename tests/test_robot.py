@@ -53,3 +53,26 @@ def test_straight_legged_urdf_gets_a_crouched_standing_pose(hyq_urdf):
     # an explicit standing pose is kept
     given = load_robot(path, HYQ_FEET, standing=load_robot("hyq", HYQ_FEET).q_stand[7:].tolist())
     assert given.assumptions == []
+
+
+@pytest.mark.parametrize("name", ["go1", "anymal"])
+def test_erd_robots_load_without_their_visual_meshes_as_example_robot_data_builds_them(name):
+    """pdircol builds example-robot-data's plain loaders itself, visual meshes on first use (Go1's take 2 s, the
+    rest milliseconds): the same model (sizes, inertias, limits, frames), reference posture and geometry."""
+    from pdircol.model.robot import _load_erd
+
+    model, collision, source, urdf, q0 = _load_erd(erd, name)
+    w = erd.load(name)
+    assert (model.nq, model.nv, model.njoints) == (w.model.nq, w.model.nv, w.model.njoints)
+    for a, b in zip(model.inertias, w.model.inertias, strict=True):
+        np.testing.assert_array_equal(a.toDynamicParameters(), b.toDynamicParameters())
+    for attr in ("effortLimit", "velocityLimit"):
+        np.testing.assert_array_equal(getattr(model, attr), getattr(w.model, attr))
+    np.testing.assert_array_equal(model.lowerPositionLimit[7:], w.model.lowerPositionLimit[7:])
+    assert [f.name for f in model.frames] == [f.name for f in w.model.frames]
+    np.testing.assert_array_equal(q0, w.q0)
+    assert urdf == w.urdf and len(collision.geometryObjects) == len(w.collision_model.geometryObjects)
+    feet = {"go1": ["FL_foot", "FR_foot", "RL_foot", "RR_foot"], "anymal": ["LF_FOOT", "RF_FOOT", "LH_FOOT", "RH_FOOT"]}
+    robot = load_robot(name, feet[name])
+    assert robot._visual_model is None  # not loaded by planning
+    assert len(robot.visual_model.geometryObjects) == len(w.visual_model.geometryObjects)

@@ -54,13 +54,29 @@ class Robot:
     v_limit: np.ndarray
     urdf_path: str | None = None
     collision_model: pin.GeometryModel | None = None
-    visual_model: pin.GeometryModel | None = None
+    # (URDF path, package directories) of the visual meshes, loaded on first use of :attr:`visual_model` (only the
+    # simulator's pictures, the video and the viewer need them; Go1's take 2 s to load, its whole plan 1 s)
+    visual_source: tuple | None = field(default=None, repr=False)
     prox: pin.ProximalSettings = field(default_factory=lambda: pin.ProximalSettings(1e-12, 1e-12, 0, 1))
     assumptions: list = field(default_factory=list)  # what load_robot assumed about the model, one line each
     _contact_sets: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self):
         self.data = self.model.createData()
+        self._visual_model = None
+        self._visual_tried = False
+
+    @property
+    def visual_model(self) -> pin.GeometryModel | None:
+        """The visual geometry (meshes), loaded on first use; None if the URDF's meshes cannot be loaded."""
+        if not self._visual_tried and self.visual_source is not None:
+            self._visual_tried = True
+            urdf, dirs = self.visual_source
+            try:
+                self._visual_model = pin.buildGeomFromUrdf(self.model, urdf, pin.VISUAL, package_dirs=list(dirs))
+            except Exception:  # missing or unreadable meshes: no visuals
+                pass
+        return self._visual_model
 
     # sizes -----------------------------------------------------------------------------------------
     @property
@@ -194,7 +210,7 @@ def load_robot(
     ``standing`` overrides the joint part of the standing configuration (model's joint order).
     ``torque_limit`` overrides the model's effort limits (one number or one per joint).
     """
-    model, collision_model, visual_model, urdf_path, q_ref = _load_model(spec)
+    model, collision_model, visual_source, urdf_path, q_ref = _load_model(spec)
     foot_ids = _foot_frames(model, feet, spec)
     nu = model.nv - 6
     if q_ref is None:
@@ -233,7 +249,7 @@ def load_robot(
         v_limit=v_limit,
         urdf_path=urdf_path,
         collision_model=collision_model,
-        visual_model=visual_model,
+        visual_source=visual_source,
     )
     if standing is None:
         _assume_standing(robot)
@@ -243,9 +259,10 @@ def load_robot(
 
 
 def _load_model(spec: str):
-    """Pinocchio model (free-flyer base), collision and visual models, URDF path and the reference posture (if the
-    model comes with one) of an example-robot-data name or a URDF path."""
-    collision_model = visual_model = None
+    """Pinocchio model (free-flyer base), collision model, where the visual meshes are (URDF path, package
+    directories), URDF path and the reference posture (if the model comes with one) of an example-robot-data name or
+    a URDF path."""
+    collision_model = visual_source = None
     urdf_path = None
     q_ref = None
     if spec.endswith(".urdf") or os.path.sep in spec:
@@ -259,27 +276,53 @@ def _load_model(spec: str):
         mesh_dir = os.path.dirname(os.path.dirname(urdf_path))
         try:
             collision_model = pin.buildGeomFromUrdf(model, urdf_path, pin.COLLISION, package_dirs=[mesh_dir])
-            visual_model = pin.buildGeomFromUrdf(model, urdf_path, pin.VISUAL, package_dirs=[mesh_dir])
+            visual_source = (urdf_path, (mesh_dir,))
         except Exception:
-            collision_model = visual_model = None
+            collision_model = None
     else:
         import example_robot_data as erd
 
         if spec not in erd.ROBOTS:
             known = ", ".join(sorted(erd.ROBOTS))
             raise TaskError("robot.model", f"unknown robot '{spec}'; use a .urdf path or one of: {known}")
-        wrapper = erd.load(spec)
-        model = wrapper.model
-        collision_model, visual_model = wrapper.collision_model, wrapper.visual_model
-        urdf_path = getattr(wrapper, "urdf", None)
-        q_ref = np.array(wrapper.q0, dtype=float)
+        model, collision_model, visual_source, urdf_path, q_ref = _load_erd(erd, spec)
     if model.nq < 7 or model.joints[1].shortname() != "JointModelFreeFlyer":
         raise TaskError("robot.model", f"'{spec}' has no free-flyer base joint; pdircol plans floating-base robots")
     if any(model.joints[i].nv != 1 for i in range(2, model.njoints)):
         raise TaskError(
             "robot.model", f"'{spec}' has multi-DoF joints besides the base; only 1-DoF joints are supported"
         )
-    return model, collision_model, visual_model, urdf_path, q_ref
+    return model, collision_model, visual_source, urdf_path, q_ref
+
+
+def _load_erd(erd, spec: str):
+    """An example-robot-data robot as its loader builds it, but without the visual meshes, which
+    ``example_robot_data.load`` always reads (Go1's: 2.0 s, ANYmal's 1.2 s, A1's 0.6 s; the model, collision
+    geometry and reference posture take milliseconds). The loader's own recipe (model path, free-flyer URDF model,
+    the SRDF's reference posture by its ``readParamsFromSrdf``) for a plain ``RobotLoader`` with a URDF; any other
+    loader (its own ``__init__``, an SDF) through ``example_robot_data.load``. A test checks both ways agree."""
+    from os.path import join
+
+    from example_robot_data.utils import RobotLoader, getModelPath, readParamsFromSrdf
+
+    cls = erd.ROBOTS[spec]
+    plain = (issubclass(cls, RobotLoader) and cls.urdf_filename and cls.free_flyer
+             and all("__init__" not in c.__dict__ for c in cls.__mro__ if c is not RobotLoader and c is not object))
+    if not plain:
+        w = erd.load(spec)
+        return w.model, w.collision_model, None, getattr(w, "urdf", None), np.array(w.q0, dtype=float)
+    rel = join(cls.path, cls.urdf_subpath, cls.urdf_filename)
+    root = getModelPath(rel)
+    urdf = join(root, rel)
+    dirs = (join(root, "../.."),)
+    model = pin.buildModelFromUrdf(urdf, pin.JointModelFreeFlyer())
+    collision_model = pin.buildGeomFromUrdf(model, urdf, pin.COLLISION, package_dirs=list(dirs))
+    if cls.srdf_filename:
+        srdf = join(root, cls.path, cls.srdf_subpath, cls.srdf_filename)
+        q0 = readParamsFromSrdf(model, srdf, False, cls.has_rotor_parameters, cls.ref_posture)
+    else:
+        q0 = pin.neutral(model)
+    return model, collision_model, (urdf, dirs), urdf, np.array(q0, dtype=float)
 
 
 def _foot_frames(model, feet: list[str], spec: str) -> list[int]:

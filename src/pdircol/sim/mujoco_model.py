@@ -141,17 +141,21 @@ def build_sim_model(
     solref=(0.005, 1.0),
     cache_dir=None,
     terrain: Terrain = FLAT,
+    visuals: bool = True,
 ) -> SimModel:
     """Compile a MuJoCo model of ``robot`` on ``terrain`` (default a flat floor; see the module docstring for what
     is matched).
 
     ``friction`` is the feet/floor sliding friction coefficient, ``solref`` the contact (timeconst, dampratio),
     ``mass_scale`` multiplies every body mass and inertia (model-mismatch experiments). Visual meshes are
-    exported to STL in ``cache_dir`` (default ``~/.cache/pdircol/mujoco/<robot-name>/``) the first time.
+    exported to STL in ``cache_dir`` (default ``~/.cache/pdircol/mujoco/<robot-name>/``) the first time; without
+    ``visuals`` (a simulation that is not drawn) there are none: they neither collide nor carry mass (the bodies'
+    inertias are Pinocchio's), so the physics is the same.
     """
     directory = meshes.cache_dir(robot.name, cache_dir)
     try:
-        spec, spheres, floor_z, _ = build_spec(robot, friction, timestep, mass_scale, solref, directory, True, terrain)
+        spec, spheres, floor_z, _ = build_spec(robot, friction, timestep, mass_scale, solref, directory, visuals,
+                                               terrain)  # fmt: skip
         mj_model = spec.compile()
     except Exception as exc:
         if "mesh" not in str(exc).lower() and "stl" not in str(exc).lower():

@@ -137,7 +137,7 @@ def simulate(robot: Robot, ref: PlanReference, opts: TrackOptions, progress: boo
     """Run the plan in MuJoCo; returns ``(TrackLog, metrics dict)``. The actuators saturate at
     ``robot.tau_limit`` (the simulator model's control range, :meth:`SimModel.saturate`)."""
     sim = build_sim_model(robot, friction=opts.friction, timestep=1.0 / PD_RATE_HZ, mass_scale=opts.mass_scale,
-                          terrain=terrain)  # fmt: skip
+                          terrain=terrain, visuals=False)  # fmt: skip  (not drawn: the same physics, 2 s less on Go1)
     model = sim.model
     data = mujoco.MjData(model)
     ctrl = WholeBodyController(robot, ref, opts.gains, feedback=opts.feedback)
