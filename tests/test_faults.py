@@ -52,6 +52,8 @@ TASK_CASES = [  # (task file text, what the one line names)
     (sub("x = [0.2, inf]", "yaw_deg = [1, 2, 3]"), "goal.yaw_deg"),
     (sub("x = [0.2, inf]", "z = [2.0, inf]"), "goal.z: z >= 2 m is out of reach"),  # HyQ's legs: 1.2 m at most
     (sub("x = [0.2, inf]", "x = [0.2, inf]\nz = 0.65"), "goal.z: the final joints are the standing ones, so with"),
+    (sub(FEET, 'feet = ["FL_FOOT", "FR_FOOT", "HL_FOOT", "HR_FOOT"]').replace('"hyq"', '"solo8"'),
+     "phases.contacts[0]: the 4 stance feet of this phase (FL_FOOT, FR_FOOT, HL_FOOT, HR_FOOT) give dependent"),
     (sub("x = [0.2, inf]", "x = [0.2, inf]\npitch_deg = 10"), "goal.pitch_deg: the final joints are the standing"),
     (sub(CONTACTS, 'contacts = ["1111", "0111", "1111"]').replace("x = [0.2, inf]", "x = [2.0, inf]"),
      "goal: out of reach of rf_foot: it is in stance in every phase"),  # it stays at x = 0.37 m

@@ -32,7 +32,7 @@ import numpy as np
 from ..model.friction import DEFAULT_FRICTION, min_normal_force
 from ..model.robot import Robot
 from .budget import check_first_mesh
-from .prechecks import check_final_pose, check_friction_reach, check_planted_feet, check_reach
+from .prechecks import check_contact_rank, check_final_pose, check_friction_reach, check_planted_feet, check_reach
 from .task import Task, check_feasibility
 
 PHASE_DURATION_T = 0.5  # x T
@@ -80,6 +80,7 @@ def resolve(task: Task, robot: Robot) -> Task:
         if key in filled and reach and filled[key][0] > 0.9 * min(reach):
             out = dataclasses.replace(out, **{key: (0.9 * min(reach), filled[key][1])})
     check_feasibility(out)
+    check_contact_rank(out, robot)
     check_reach(out, robot)
     check_planted_feet(out, robot)
     check_final_pose(out, robot)

@@ -12,6 +12,7 @@ import pinocchio as pin
 from ..errors import TaskError
 from ..model.coordinates import to_pinocchio
 from ..model.friction import IMPULSE_EPS
+from ..model.projected import constraint_jacobian
 from ..model.robot import Robot
 from .footholds import start_pose
 from .layout import Layout
@@ -29,6 +30,25 @@ def goal_distance(task: Task, x: float, y: float) -> float:
             lo, hi = task.goal[key]
             gap[i] = max(lo - v, v - hi, 0.0)
     return math.hypot(*gap)
+
+
+def check_contact_rank(task: Task, robot: Robot) -> None:
+    """Reject a phase whose stance feet give dependent contact constraints at the standing pose (``Jc`` of rank
+    below ``3 n``): their contact forces are not unique, Pinocchio's constrained dynamics (a KKT solve) returns NaN
+    and the friction cones would hold for an arbitrary one of them. Solo8's legs have no abduction joint: its four
+    feet cannot move sideways independently (rank 11 of 12), three can."""
+    for p, mask in enumerate(task.contacts):
+        n = int(sum(mask))
+        if n == 0:
+            continue
+        Jc = constraint_jacobian(robot, robot.q_stand, mask)
+        rank = int(np.linalg.matrix_rank(Jc, tol=1e-8 * max(1.0, float(np.abs(Jc).max()))))
+        if rank < 3 * n:
+            feet = ", ".join(f for f, m in zip(robot.feet, mask, strict=True) if m)
+            raise TaskError(f"phases.contacts[{p}]", f"the {n} stance feet of this phase ({feet}) give dependent "
+                            f"contact constraints (rank {rank} of {3 * n} at the standing pose: {robot.name}'s legs "
+                            "cannot move them independently); pdircol needs independent point contacts: put fewer "
+                            "feet on the ground in this phase or use a model with more leg joints")  # fmt: skip
 
 
 def check_reach(task: Task, robot: Robot) -> None:
