@@ -78,6 +78,30 @@ def test_ramp_constraints_match_finite_differences():
     assert any(r.slope for r in tr.task.footholds.values())
 
 
+def test_ramps_along_y():
+    """A ramp rising along y (a side slope): heights, normals, regions, clearance, the file round trip, and the
+    constraints on its plane (cones about its normal, guard, stance) against finite differences, the robot
+    starting on it rolled with it."""
+    t = parse_task(_doc(ramps=[{"x": [-1.5, 2.5], "y": [-1.0, 1.0], "z": [0.0, 0.4], "along": "y"}])).terrain
+    (r,) = t.boxes
+    assert r.axis == 1 and r.slope == pytest.approx(0.2) and r.gradient == (0.0, pytest.approx(0.2))
+    np.testing.assert_allclose(t.height(0.3, [-1.0, 0.0, 1.0]), [0.0, 0.2, 0.4])
+    np.testing.assert_allclose(t.surface_frame(0.3, 0.0)[:, 2], np.array([0, -0.2, 1]) / np.hypot(0.2, 1))
+    reg = t.region(0.3, 0.1)
+    assert reg.slope == 0.0 and reg.slope_y == pytest.approx(0.2)
+    assert reg.height_at(5.0, 0.5) == pytest.approx(0.3) and reg.offset == pytest.approx(0.2)
+    y = np.linspace(-1.2, 1.2, 241)
+    assert np.all(t.clearance_height(np.full_like(y, 0.3), y)[0] >= t.height(0.3, y) - 1e-4 * 0.4)
+    assert Terrain.from_dict(t.as_dict()) == t and t.as_dict()["ramps"][0]["along"] == "y"
+    with pytest.raises(TaskError, match="rises along") as e:
+        parse_task(_doc(ramps=[{"x": [0, 1], "y": [-1, 1], "z": [0, 0.2], "along": "z"}]))
+    assert e.value.field == "terrain.ramps[0].along"
+    doc = _doc(ramps=[{"x": [-1.5, 2.5], "y": [-1.0, 1.0], "z": [0.0, 0.4], "along": "y"}])
+    tr, _ = _fd_check(parse_task(doc), {"friction_knot", "friction_mid", "guard", "penetration", "foothold",
+                                        "impulse_friction"})
+    assert all(rg.slope_y == pytest.approx(0.2) for rg in tr.task.footholds.values())
+
+
 def _doc(**terrain):
     return {"name": "t", "robot": {"model": "hyq", "feet": FEET},
             "phases": {"contacts": ["1111", "1001", "0000", "1111"], "nodes": 8},
@@ -232,15 +256,14 @@ def test_start_pose_moves_the_robot_and_stands_it_on_the_surface_under_it():
         parse_task({**doc, "start": {"yaw_deg": "north"}})
 
 
-def test_start_on_a_ramp_stands_tilted_with_it_and_the_guess_keeps_its_height():
+@pytest.mark.parametrize("along", ["x", "y"])
+def test_start_on_a_ramp_stands_tilted_with_it_and_the_guess_keeps_its_height(along):
     """On a ramp the standing pose tilts with the plane (joints unchanged, base over the requested x, y, yaw
     kept): every foot on the ramp; the guess's base stays at standing height over its feet (not raised twice)."""
     import pinocchio as pin
 
-    from pdircol.model.coordinates import to_pinocchio
-
     rise = 3.0 * np.tan(np.radians(12.0))
-    doc = _doc(ramps=[{"x": [-1.5, 1.5], "y": [-1.5, 1.5], "z": [0.0, rise]}])
+    doc = _doc(ramps=[{"x": [-1.5, 1.5], "y": [-1.5, 1.5], "z": [0.0, rise], "along": along}])
     doc["start"] = {"x": 0.1, "y": 0.2, "yaw_deg": 30.0}
     robot, tr = build(parse_task(doc))
     s0 = tr.lb[tr.layout.s_idx(0)]
@@ -281,6 +304,25 @@ def test_a_trot_from_a_ramp_is_accurate_and_stays_on_it():
     c = p.report["checks"]
     assert c["foot_on_surface_error_max_m"] <= 1e-3
     assert c["penetration_max"] <= 2e-4 and c["penetration_max_dense"] <= 2e-4
+
+
+def test_a_trot_along_a_side_slope_is_accurate_stays_on_it_and_tracks():
+    """tasks/trot_side_slope: a ramp rising along y (10 deg); the robot starts rolled with it, plans accurately with
+    its feet on the plane, its cones about the normal, and tracks on the same prism in MuJoCo."""
+    import pinocchio as pin
+
+    from pdircol.planner import plan
+    from pdircol.tracking import track
+
+    p = plan(load_task(ROOT / "tasks" / "trot_side_slope.toml"), progress=False)
+    assert p.ok
+    c = p.report["checks"]
+    assert c["foot_on_surface_error_max_m"] <= 1e-3 and c["friction_cone_margin_min"] >= -1e-6
+    assert c["penetration_max_dense"] <= 2e-4
+    roll = pin.rpy.matrixToRpy(pin.Quaternion(p.trajectory.q[0, 3:7]).toRotationMatrix())[0]
+    assert np.degrees(roll) == pytest.approx(np.degrees(np.arctan(0.53 / 3.0)), abs=1e-6)  # base z on the normal
+    m = track(p, progress=False, plot=False)
+    assert not m["fell"] and m["base_pos_err_final_m"] < 0.02
 
 
 def test_friction_per_surface_reaches_the_cones_the_checks_and_the_simulator():

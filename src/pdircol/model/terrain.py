@@ -1,5 +1,5 @@
 """The ground the robot walks on: flat ground at z = 0 (the default), axis-aligned boxes standing on it, ramps (boxes
-whose top rises linearly along x) and gaps cut out of it. The one owner of the terrain's geometry for the planner,
+whose top rises linearly along x or y) and gaps cut out of it. The one owner of the terrain's geometry for the planner,
 the checks, the simulator and the viewer.
 
 Heights are those of the foot frames (the planner's contact points): a box of ``height`` 0.15 puts a standing foot's
@@ -30,23 +30,38 @@ SMOOTH_SHIFT = 10 * SMOOTH_WIDTH  # m, how far the smoothed box reaches beyond t
 
 @dataclass(frozen=True)
 class Box:
-    """An axis-aligned block on the ground: ``x = [lo, hi]``, ``y = [lo, hi]`` (m), top at ``height`` (m) at ``x[0]``
-    rising by ``rise`` (m) to ``x[1]`` (a ramp; 0 for a box); ``friction``: its top's coefficient (None: the
-    terrain's)."""
+    """An axis-aligned block on the ground: ``x = [lo, hi]``, ``y = [lo, hi]`` (m), top at ``height`` (m) at the low
+    end of its ``axis`` (0: x, 1: y) rising by ``rise`` (m) to the high end (a ramp; 0 for a box); ``friction``: its
+    top's coefficient (None: the terrain's)."""
 
     x: tuple[float, float]
     y: tuple[float, float]
     height: float
     rise: float = 0.0
     friction: float | None = None
+    axis: int = 0  # the ramp rises along x (0) or y (1)
+
+    @property
+    def span(self) -> tuple[float, float]:
+        """The extent along the rising axis."""
+        return self.x if self.axis == 0 else self.y
 
     @property
     def slope(self) -> float:
-        return self.rise / (self.x[1] - self.x[0])
+        """The rise per metre along :attr:`axis`."""
+        return self.rise / (self.span[1] - self.span[0])
 
-    def top(self, px):
-        """The height of the top at ``px``."""
-        return self.height + self.slope * (np.asarray(px, dtype=float) - self.x[0]) if self.rise else self.height
+    @property
+    def gradient(self) -> tuple[float, float]:
+        """``(dz/dx, dz/dy)`` of the top."""
+        return (self.slope, 0.0) if self.axis == 0 else (0.0, self.slope)
+
+    def top(self, px, py=0.0):
+        """The height of the top at ``(px, py)``."""
+        if not self.rise:
+            return self.height
+        c = np.asarray(px if self.axis == 0 else py, dtype=float)
+        return self.height + self.slope * (c - self.span[0])
 
     @property
     def top_max(self) -> float:
@@ -72,7 +87,8 @@ class Gap:
 @dataclass(frozen=True)
 class Region:
     """Where a stance foot may stand: ``x``, ``y`` bounds (a rectangle, possibly unbounded) and the surface's height
-    there, ``height + slope (x - x_ref)``. ``surface``: -1 for the ground, else the index of the box."""
+    there, ``height + slope (x - x_ref) + slope_y (y - y_ref)``. ``surface``: -1 for the ground, else the index of
+    the box."""
 
     x: tuple[float, float]
     y: tuple[float, float]
@@ -80,21 +96,23 @@ class Region:
     surface: int
     slope: float = 0.0
     x_ref: float = 0.0
+    slope_y: float = 0.0
+    y_ref: float = 0.0
 
-    def height_at(self, px):
-        return self.height + self.slope * (px - self.x_ref)
+    def height_at(self, px, py=0.0):
+        return self.height + self.slope * (px - self.x_ref) + self.slope_y * (py - self.y_ref)
 
     @property
     def offset(self) -> float:
-        """``height - slope x_ref``: the surface is ``z = offset + slope x``."""
-        return self.height - self.slope * self.x_ref
+        """``height - slope x_ref - slope_y y_ref``: the surface is ``z = offset + slope x + slope_y y``."""
+        return self.height - self.slope * self.x_ref - self.slope_y * self.y_ref
 
     @property
     def top_max(self) -> float:
         """The highest point of the region's surface."""
-        if not self.slope:
+        if not (self.slope or self.slope_y):
             return self.height
-        return float(max(self.height_at(x) for x in self.x if np.isfinite(x)))
+        return float(max(self.height_at(x, y) for x in self.x for y in self.y if np.isfinite(x) and np.isfinite(y)))
 
 
 @dataclass(frozen=True)
@@ -138,8 +156,8 @@ class Terrain:
         """The surface at ``(px, py)``: the index of the highest box there, -1 for the ground, None for none."""
         best, h = None, -math.inf
         for i, b in enumerate(self.boxes):
-            if b.contains(px, py) and b.top(px) > h:
-                best, h = i, float(b.top(px))
+            if b.contains(px, py) and b.top(px, py) > h:
+                best, h = i, float(b.top(px, py))
         if best is None and self.ground and not any(g.contains(px, py) for g in self.gaps):
             return -1
         return best
@@ -151,23 +169,24 @@ class Terrain:
         for g in self.gaps if self.ground else ():
             h = np.where(g.contains(px, py), -np.inf, h)
         for b in self.boxes:
-            h = np.where(b.contains(px, py), np.maximum(h, b.top(px)), h)
+            h = np.where(b.contains(px, py), np.maximum(h, b.top(px, py)), h)
         return h
 
-    def surface_height(self, surface: int, px: float = 0.0) -> float:
-        return 0.0 if surface == -1 else float(self.boxes[surface].top(px))
+    def surface_height(self, surface: int, px: float = 0.0, py: float = 0.0) -> float:
+        return 0.0 if surface == -1 else float(self.boxes[surface].top(px, py))
 
     def surface_frame(self, px, py) -> np.ndarray:
         """``(..., 3, 3)`` rotations whose third column is the normal of the surface at each point (world z on the
         ground, boxes and gaps; tilted on ramps), the first the uphill tangent."""
         px, py = np.broadcast_arrays(np.asarray(px, dtype=float), np.asarray(py, dtype=float))
-        slope = np.zeros(px.shape)
+        sx, sy = np.zeros(px.shape), np.zeros(px.shape)
         best = np.full(px.shape, -np.inf)
         for b in self.boxes:
-            inside = b.contains(px, py) & (b.top(px) > best)
-            slope = np.where(inside, b.slope, slope)
-            best = np.where(inside, b.top(px), best)
-        return slope_frame(slope)
+            inside = b.contains(px, py) & (b.top(px, py) > best)
+            sx = np.where(inside, b.gradient[0], sx)
+            sy = np.where(inside, b.gradient[1], sy)
+            best = np.where(inside, b.top(px, py), best)
+        return slope_frame(sx, sy)
 
     # footholds ------------------------------------------------------------------------------------
     def region(self, px: float, py: float, margin: float = EDGE_MARGIN) -> Region | None:
@@ -179,8 +198,9 @@ class Terrain:
             return None
         if s >= 0:
             b = self.boxes[s]
+            sx, sy = b.gradient
             return Region((b.x[0] + margin, b.x[1] - margin), (b.y[0] + margin, b.y[1] - margin), b.height, s,
-                          b.slope, b.x[0])  # fmt: skip
+                          sx, b.x[0], sy, b.y[0])  # fmt: skip
         x_lo, x_hi, y_lo, y_hi = -np.inf, np.inf, -np.inf, np.inf
         for obstacle in (*self.boxes, *self.gaps):
             sides = [  # (room on that side, the bound it sets)
@@ -257,11 +277,12 @@ class Terrain:
             dx = ey[0] * ey[1] * (ex[0] * (1 - ex[0]) * ex[1] - ex[0] * ex[1] * (1 - ex[1])) / w
             dy = ex[0] * ex[1] * (ey[0] * (1 - ey[0]) * ey[1] - ey[0] * ey[1] * (1 - ey[1])) / w
             # a ramp's top continues its plane over the smoothed edges, at least its lower end's height
-            top = np.clip(b.top(px), min(b.height, b.height + b.rise), b.top_max) if b.rise else b.height
-            dtop = np.where((px > b.x[0]) & (px < b.x[1]), b.slope, 0.0) if b.rise else 0.0
+            top = np.clip(b.top(px, py), min(b.height, b.height + b.rise), b.top_max) if b.rise else b.height
+            c = px if b.axis == 0 else py
+            dtop = np.where((c > b.span[0]) & (c < b.span[1]), b.slope, 0.0) if b.rise else 0.0
             terms.append(top * ind)
-            dterms_x.append(top * dx + dtop * ind)
-            dterms_y.append(top * dy)
+            dterms_x.append(top * dx + (dtop * ind if b.axis == 0 else 0.0))
+            dterms_y.append(top * dy + (dtop * ind if b.axis == 1 else 0.0))
         return sum(terms), sum(dterms_x), sum(dterms_y)
 
     def inflated(self, radius: float) -> Terrain:
@@ -272,9 +293,10 @@ class Terrain:
             return self
         boxes = []
         for b in self.boxes:
-            x = (b.x[0] - radius, b.x[1] + radius)
-            boxes.append(Box(x, (b.y[0] - radius, b.y[1] + radius), float(b.top(x[0])) if b.rise else b.height,
-                             b.slope * (x[1] - x[0]) if b.rise else 0.0, b.friction))  # fmt: skip
+            x, y = (b.x[0] - radius, b.x[1] + radius), (b.y[0] - radius, b.y[1] + radius)
+            span = x if b.axis == 0 else y
+            low = float(b.top(span[0], span[0])) if b.rise else b.height
+            boxes.append(Box(x, y, low, b.slope * (span[1] - span[0]) if b.rise else 0.0, b.friction, b.axis))
         return Terrain(self.ground, tuple(boxes), self.gaps, self.friction)
 
     # files ----------------------------------------------------------------------------------------
@@ -287,8 +309,8 @@ class Terrain:
         out = {"ground": self.ground,
                "boxes": [{"x": list(b.x), "y": list(b.y), "height": b.height} | mu(b) for b in self.boxes
                          if not b.rise],
-               "ramps": [{"x": list(b.x), "y": list(b.y), "z": [b.height, b.height + b.rise]} | mu(b)
-                         for b in self.boxes if b.rise],
+               "ramps": [{"x": list(b.x), "y": list(b.y), "z": [b.height, b.height + b.rise]}
+                         | ({"along": "y"} if b.axis else {}) | mu(b) for b in self.boxes if b.rise],
                "gaps": [{"x": list(g.x), "y": list(g.y)} for g in self.gaps]}  # fmt: skip
         return out | mu(self)
 
@@ -298,8 +320,8 @@ class Terrain:
             return None if e.get("friction") is None else float(e["friction"])
 
         boxes = [Box(tuple(b["x"]), tuple(b["y"]), float(b["height"]), 0.0, mu(b)) for b in d.get("boxes", [])]
-        boxes += [Box(tuple(r["x"]), tuple(r["y"]), float(r["z"][0]), float(r["z"][1] - r["z"][0]), mu(r))
-                  for r in d.get("ramps", [])]  # fmt: skip
+        boxes += [Box(tuple(r["x"]), tuple(r["y"]), float(r["z"][0]), float(r["z"][1] - r["z"][0]), mu(r),
+                      1 if r.get("along", "x") == "y" else 0) for r in d.get("ramps", [])]  # fmt: skip
         return cls(bool(d.get("ground", True)), tuple(boxes),
                    tuple(Gap(tuple(g["x"]), tuple(g["y"])) for g in d.get("gaps", [])), mu(d))  # fmt: skip
 
@@ -307,15 +329,18 @@ class Terrain:
 FLAT = Terrain()
 
 
-def slope_frame(slope) -> np.ndarray:
-    """Rotations ``(..., 3, 3)``: columns the uphill tangent ``(1, 0, s)``, ``y`` and the normal ``(-s, 0, 1)``,
-    normalized, of a surface rising with ``slope`` along x."""
-    s = np.asarray(slope, dtype=float)
-    c = 1.0 / np.sqrt(1.0 + s * s)
-    R = np.zeros(s.shape + (3, 3))
-    R[..., 0, 0], R[..., 2, 0] = c, s * c
-    R[..., 1, 1] = 1.0
-    R[..., 0, 2], R[..., 2, 2] = -s * c, c
+def slope_frame(slope, slope_y=0.0) -> np.ndarray:
+    """Rotations ``(..., 3, 3)`` whose third column is the normal ``(-s_x, -s_y, 1)`` (normalized) of the plane
+    ``z = s_x x + s_y y``, the first its tangent along x ``(1, 0, s_x)`` (normalized), the second their cross
+    product (for ``s_y = 0``: the world y axis)."""
+    sx, sy = np.broadcast_arrays(np.asarray(slope, dtype=float), np.asarray(slope_y, dtype=float))
+    n = np.stack([-sx, -sy, np.ones(sx.shape)], axis=-1)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    t = np.stack([np.ones(sx.shape), np.zeros(sx.shape), sx], axis=-1)
+    t /= np.linalg.norm(t, axis=-1, keepdims=True)
+    R = np.empty(sx.shape + (3, 3))
+    R[..., 0], R[..., 2] = t, n
+    R[..., 1] = np.cross(n, t)
     return R
 
 

@@ -54,39 +54,42 @@ def start_pose(task, robot) -> np.ndarray:
     return s
 
 
-def plane_under(terrain: Terrain, robot, s: np.ndarray) -> tuple[float, float] | str:
-    """``(offset, slope)`` of the one plane ``z = offset + slope x`` under all feet of the level standing pose
-    ``s`` (its feet on a surface: the ground, a box's top or one ramp), else why there is none."""
+def plane_under(terrain: Terrain, robot, s: np.ndarray) -> tuple[float, float, float] | str:
+    """``(offset, slope_x, slope_y)`` of the one plane ``z = offset + slope_x x + slope_y y`` under all feet of the
+    level standing pose ``s`` (its feet on a surface: the ground, a box's top or one ramp), else why there is
+    none."""
     P = robot.foot_positions(to_pinocchio(s))
     planes = set()
     for name, (x, y) in zip(robot.feet, P[:, :2], strict=True):
         i = terrain.surface(float(x), float(y))
         if i is None:
             return f"{name} (x={x:.2f}, y={y:.2f}) has no surface under it (a gap, or no ground there)"
-        slope = terrain.boxes[i].slope if i >= 0 else 0.0
-        planes.add((round(terrain.surface_height(i, float(x)) - slope * float(x), 12), round(slope, 12)))
+        sx, sy = terrain.boxes[i].gradient if i >= 0 else (0.0, 0.0)
+        h = terrain.surface_height(i, float(x), float(y))
+        planes.add((round(h - sx * float(x) - sy * float(y), 12), round(sx, 12), round(sy, 12)))
     if len(planes) > 1:
         return ("its feet are on surfaces of different heights or slopes "
-                f"({', '.join(f'z = {o:g} + {k:g} x' for o, k in sorted(planes))}), not on one")
+                f"({', '.join(f'z = {o:g} + {a:g} x + {b:g} y' for o, a, b in sorted(planes))}), not on one")
     return planes.pop()
 
 
-def onto_plane(terrain: Terrain, robot, s: np.ndarray, offset: float, slope: float) -> np.ndarray:
-    """The level standing pose ``s`` raised onto the plane ``z = offset + slope x`` and, on a ramp, tilted with it
-    (joints unchanged, the base over the same x, y: its feet move along the plane, by ``h sin(angle)`` uphill). A
-    :class:`TaskError` if a tilted foot leaves the plane's surface (the robot straddles a ramp's edge)."""
+def onto_plane(terrain: Terrain, robot, s: np.ndarray, offset: float, slope: float, slope_y: float = 0.0):
+    """The level standing pose ``s`` raised onto the plane ``z = offset + slope x + slope_y y`` and, on a ramp,
+    tilted with it (joints unchanged, the base over the same x, y: its feet move along the plane, by
+    ``h sin(angle)`` uphill). A :class:`TaskError` if a tilted foot leaves the plane's surface (the robot straddles
+    a ramp's edge)."""
     out = s.copy()
-    if not slope:
+    if not (slope or slope_y):
         if offset:
             out[2] += offset
         return out
     c = robot.foot_positions(to_pinocchio(s)).mean(axis=0)
     yaw = pin.utils.rotate("z", s[5])
-    n = yaw.T @ np.array([-slope, 0.0, 1.0]) / math.hypot(1.0, slope)  # the normal in the heading's frame
+    n = yaw.T @ np.array([-slope, -slope_y, 1.0]) / math.sqrt(1.0 + slope**2 + slope_y**2)  # in the heading's frame
     rpy = np.array([-math.asin(n[1]), math.atan2(n[0], n[2]), s[5]])  # base z on the normal, heading kept
     turn = pin.rpy.rpyToMatrix(rpy) @ pin.rpy.rpyToMatrix(s[3:6]).T
     p = c + turn @ (s[:3] - c)  # about the feet's centre, then back over the requested x, y (along the plane)
-    out[2] = p[2] + offset + slope * (c[0] + s[0] - p[0]) - c[2]
+    out[2] = p[2] + offset + slope * (c[0] + s[0] - p[0]) + slope_y * (c[1] + s[1] - p[1]) - c[2]
     out[3:6] = rpy
     P = robot.foot_positions(to_pinocchio(out))
     off = np.abs(P[:, 2] - terrain.height(P[:, 0], P[:, 1]))
@@ -103,7 +106,7 @@ def goal_attitude(terrain: Terrain, robot, target: np.ndarray) -> np.ndarray:
     out = target.copy()
     out[3:5] = 0.0
     plane = plane_under(terrain, robot, out)
-    if not isinstance(plane, str) and plane[1]:
+    if not isinstance(plane, str) and (plane[1] or plane[2]):
         try:
             out[3:5] = onto_plane(terrain, robot, out, *plane)[3:5]
         except TaskError:  # straddling a ramp's edge: level
@@ -160,9 +163,9 @@ def assign(terrain: Terrain, contacts, feet, holds: dict) -> dict:
         region = terrain.region(x, y)
         if p0 == 0:
             s = terrain.surface(x, y)
-            h = terrain.surface_height(s, x) if s is not None else 0.0
-            slope = terrain.boxes[s].slope if s is not None and s >= 0 else 0.0
-            region = Region((x, x), (y, y), h, -1 if s is None else s, slope, x)
+            h = terrain.surface_height(s, x, y) if s is not None else 0.0
+            sx, sy = terrain.boxes[s].gradient if s is not None and s >= 0 else (0.0, 0.0)
+            region = Region((x, x), (y, y), h, -1 if s is None else s, sx, x, sy, y)
         if region is None or region.x[0] > region.x[1] or region.y[0] > region.y[1]:
             raise TaskError("terrain", f"no foothold for {feet[j]} near x={x:.2f}, y={y:.2f} in phase {p0} "
                             "(a gap, or a surface narrower than two edge margins); move the goal or the terrain")
@@ -186,13 +189,15 @@ def run_of_knot(layout: Layout) -> dict:
 
 
 def knot_surfaces(layout: Layout, footholds: dict):
-    """``(offset, slope)``, each ``(K, nfeet)``: the plane ``z = offset + slope x`` of the surface a foot stands on
-    (or lands on, at a pre-impact knot, or leaves, at a post-switch knot); NaN where the foot is in the air."""
+    """``(offset, slope_x, slope_y)``, each ``(K, nfeet)``: the plane ``z = offset + slope_x x + slope_y y`` of the
+    surface a foot stands on (or lands on, at a pre-impact knot, or leaves, at a post-switch knot); NaN offsets
+    where the foot is in the air."""
     offset = np.full((layout.n_knots, layout.nfeet), np.nan)
-    slope = np.zeros((layout.n_knots, layout.nfeet))
+    slope, slope_y = np.zeros((layout.n_knots, layout.nfeet)), np.zeros((layout.n_knots, layout.nfeet))
     for (k, j), run in run_of_knot(layout).items():
-        offset[k, j], slope[k, j] = footholds[run].offset, footholds[run].slope
-    return offset, slope
+        r = footholds[run]
+        offset[k, j], slope[k, j], slope_y[k, j] = r.offset, r.slope, r.slope_y
+    return offset, slope, slope_y
 
 
 def foothold_of(footholds: dict, j: int, p: int):
@@ -230,6 +235,6 @@ def footholds_report(task, feet) -> list[dict]:
     """report.json ``footholds``: every stance run's foot, first phase, surface (-1 the ground), region, plane and
     friction coefficient."""
     return [{"foot": feet[j], "first_phase": p0, "surface": r.surface, "x": list(r.x), "y": list(r.y),
-             "height": r.height, "slope": r.slope, "x_ref": r.x_ref,
+             "height": r.height, "slope": r.slope, "x_ref": r.x_ref, "slope_y": r.slope_y, "y_ref": r.y_ref,
              "friction": task.terrain.friction_of(r.surface, task.friction)}
             for (j, p0), r in sorted(task.footholds.items())]  # fmt: skip

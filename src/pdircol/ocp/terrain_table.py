@@ -29,8 +29,8 @@ def _friction(e: dict, f: str) -> float | None:
 
 def parse_terrain(table: dict) -> Terrain:
     """``[terrain]``: ``ground`` (bool), ``boxes`` (``x``, ``y``, ``height``), ``ramps`` (``x``, ``y``, ``z``: the
-    top's height at both ends of ``x``), ``gaps`` (``x``, ``y``) and ``friction``, for the whole terrain and per box
-    or ramp (the task's ``limits.friction`` where none is given)."""
+    top's height at both ends of ``along``, ``"x"`` (default) or ``"y"``), ``gaps`` (``x``, ``y``) and
+    ``friction``, for the whole terrain and per box or ramp (the task's ``limits.friction`` where none is given)."""
     if not table:
         return FLAT
     check_keys(table, ("ground", "boxes", "ramps", "gaps", "friction"), "terrain")
@@ -49,15 +49,18 @@ def parse_terrain(table: dict) -> Terrain:
     names = [f"boxes[{i}]" for i in range(len(boxes))]
     for i, e in enumerate(_entries(table, "ramps")):
         f = f"terrain.ramps[{i}]"
-        check_keys(e, ("x", "y", "z", "friction"), f)
+        check_keys(e, ("x", "y", "z", "along", "friction"), f)
+        along = e.get("along", "x")
+        if along not in ("x", "y"):
+            raise TaskError(f"{f}.along", 'the axis the ramp rises along: "x" (the default) or "y"')
         z = e.get("z")
         if not isinstance(z, list) or len(z) != 2:
-            raise TaskError(f"{f}.z", "give the heights of the top at both ends of x, e.g. z = [0.0, 0.18] (m)")
+            raise TaskError(f"{f}.z", f"give the heights of the top at both ends of {along}, e.g. z = [0.0, 0.18] (m)")
         z0, z1 = num(z[0], f"{f}.z"), num(z[1], f"{f}.z")
         if min(z0, z1) < 0 or max(z0, z1) <= 0 or not (math.isfinite(z0) and math.isfinite(z1)):
             raise TaskError(f"{f}.z", "heights must be finite, >= 0 and not both 0")
         boxes.append(Box(bounds(e.get("x"), f"{f}.x", True), bounds(e.get("y"), f"{f}.y", True), z0, z1 - z0,
-                         _friction(e, f)))  # fmt: skip
+                         _friction(e, f), 0 if along == "x" else 1))  # fmt: skip
         names.append(f"ramps[{i}]")
     for i, a in enumerate(boxes):
         for j, b in enumerate(boxes[:i]):

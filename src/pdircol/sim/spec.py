@@ -256,7 +256,7 @@ def _add_floor(spec, floor_z: float, contact: dict, terrain: Terrain = FLAT) -> 
                                     rgba=np.array([0.8, 0.8, 0.8, 1.0]), **world(-1))  # fmt: skip
     for i, b in enumerate(terrain.boxes):
         if b.rise:  # a ramp: a convex prism whose top is the ramp's plane (reaching 1 cm below the floor)
-            v, _ = meshes.prism(b.x, b.y, floor_z - 0.01, floor_z + b.height, floor_z + b.height + b.rise)
+            v, _ = meshes.prism(b.x, b.y, floor_z - 0.01, floor_z + b.height, floor_z + b.height + b.rise, b.axis)
             spec.add_mesh(name=f"terrain_ramp_{i}", uservert=v.ravel().tolist())
             spec.worldbody.add_geom(name=f"terrain_box_{i}", type=mujoco.mjtGeom.mjGEOM_MESH,
                                     meshname=f"terrain_ramp_{i}", rgba=np.array([0.62, 0.55, 0.45, 1.0]),

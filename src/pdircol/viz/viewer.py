@@ -239,7 +239,8 @@ def write_viewer(run_dir, fps: float = 50, max_triangles: int = 60000) -> Path:
     instances += [{"mesh": cube, "color": list(color), "group": "terrain"} for _, color in blocks]
     for b in plan.terrain.boxes:  # ramps, in world coordinates (identity placement)
         if b.rise:
-            instances.append({"mesh": _add_mesh(mesh_list, *meshes.prism(b.x, b.y, 0.0, b.height, b.height + b.rise)),
+            ramp = meshes.prism(b.x, b.y, 0.0, b.height, b.height + b.rise, b.axis)
+            instances.append({"mesh": _add_mesh(mesh_list, *ramp),
                               "color": list(TERRAIN_COLOR), "group": "terrain"})
             blocks.append((_affine(np.eye(3), np.zeros(3)), TERRAIN_COLOR))
     frames, base, near, (lo, hi) = _placements(robot, vm, geoms, copies, times, t_plan, contact, forces,

@@ -155,13 +155,14 @@ class LandingGuard(ConstraintSet):
         if task.footholds is None:
             return [Group("guard", keys, 1, -np.inf, task.guard_tolerance, lambda ev: ev.pK[gk, gj, 2][:, None],
                           [(layout.s_cols[gk], lambda ev: ev.JK[gk, gj, 2][:, None])])]  # fmt: skip
-        # on terrain: on the plane z = offset + slope x of the surface the foot lands on, and approaching it
+        # on terrain: on the plane z = offset + slope x + slope_y y of the surface the foot lands on, approaching it
         regions = [task.footholds[(j, bi + 1)] for bi, j in guards]
         off = np.array([r.offset for r in regions]).reshape(-1, 1)
-        sl = np.array([r.slope for r in regions])
+        sl, sly = np.array([r.slope for r in regions]), np.array([r.slope_y for r in regions])
         approach = [_key(bi, BoundaryItem.GUARD_APPROACH, j) for bi, j in guards]
-        return [Group("guard", keys, 1, -np.inf, task.guard_tolerance + off, lambda ev: above_plane(ev, gk, gj, sl),
-                      [(layout.s_cols[gk], lambda ev: above_plane_jacobian(ev, gk, gj, sl))]),
+        return [Group("guard", keys, 1, -np.inf, task.guard_tolerance + off,
+                      lambda ev: above_plane(ev, gk, gj, sl, sly),
+                      [(layout.s_cols[gk], lambda ev: above_plane_jacobian(ev, gk, gj, sl, sly))]),
                 Group("guard_approach", approach, 1, -np.inf, 0.0, lambda ev: ev.velK[gk, gj, 2][:, None],
                       [(layout.s_cols[gk], lambda ev: ev.WsK[gk, gj, 2][:, None]),
                        (layout.v_cols[gk], lambda ev: ev.WvK[gk, gj, 2][:, None])])]  # fmt: skip

@@ -13,17 +13,17 @@ from ..sparse import Group, Order, int_columns
 from .base import ConstraintSet
 
 
-def above_plane(ev, k, j, slope):
-    """``z - slope x`` of feet ``j`` at knots ``k``, ``(n, 1)``: the height over a surface ``z = offset + slope x``
-    is this minus ``offset``."""
+def above_plane(ev, k, j, slope, slope_y):
+    """``z - slope x - slope_y y`` of feet ``j`` at knots ``k``, ``(n, 1)``: the height over a surface
+    ``z = offset + slope x + slope_y y`` is this minus ``offset``."""
     p = ev.pK[k, j]
-    return (p[:, 2] - slope * p[:, 0])[:, None]
+    return (p[:, 2] - slope * p[:, 0] - slope_y * p[:, 1])[:, None]
 
 
-def above_plane_jacobian(ev, k, j, slope):
+def above_plane_jacobian(ev, k, j, slope, slope_y):
     """The derivative of :func:`above_plane` w.r.t. the knots' ``s``, ``(n, 1, nv)``."""
     J = ev.JK[k, j]
-    return (J[:, 2] - slope[:, None] * J[:, 0])[:, None, :]
+    return (J[:, 2] - slope[:, None] * J[:, 0] - slope_y[:, None] * J[:, 1])[:, None, :]
 
 
 def stance_points(layout):
@@ -107,9 +107,10 @@ def surface_frames(layout, task) -> list:
     if task.footholds is None:
         return out
     for p, mask in enumerate(layout.contacts):
-        slopes = [foothold_of(task.footholds, j, p).slope for j in np.flatnonzero(mask)]
-        if any(slopes):
-            out[p] = np.swapaxes(slope_frame(np.array(slopes)), 1, 2)
+        regions = [foothold_of(task.footholds, j, p) for j in np.flatnonzero(mask)]
+        if any(r.slope or r.slope_y for r in regions):
+            frames = slope_frame(np.array([r.slope for r in regions]), np.array([r.slope_y for r in regions]))
+            out[p] = np.swapaxes(frames, 1, 2)
     return out
 
 
@@ -127,18 +128,18 @@ class Penetration(ConstraintSet):
         if task.footholds is None:
             return [Group("penetration", [(Order.PENETRATION, k) for k in range(1, K)], layout.nfeet, -tol, np.inf,
                           lambda ev: ev.pK[1:, :, 2], [(layout.s_cols[1:], lambda ev: ev.JK[1:, :, 2, :])])]
-        offset, slope = knot_surfaces(layout, task.footholds)
+        offset, slope, slope_y = knot_surfaces(layout, task.footholds)
         kk, jj = np.meshgrid(np.arange(1, K), np.arange(layout.nfeet), indexing="ij")
         kk, jj = kk.ravel(), jj.ravel()
         on = np.isfinite(offset[kk, jj])
         sk, sj, ak, aj = kk[on], jj[on], kk[~on], jj[~on]
-        sl = slope[sk, sj]
+        sl, sly = slope[sk, sj], slope_y[sk, sj]
         swept = task.terrain.inflated(foot_radius(robot))  # the foot spheres' centres clear the boxes' sides
         knots = _Clearance(swept, "clearance", lambda ev: ev.pK[ak, aj], lambda ev: ev.JK[ak, aj])
         return [*self._midpoints(layout, swept, task.penetration_tolerance),
                 Group("penetration", [(Order.PENETRATION, int(k), int(j)) for k, j in zip(sk, sj, strict=True)], 1,
-                      (offset[sk, sj] - tol)[:, None], np.inf, lambda ev: above_plane(ev, sk, sj, sl),
-                      [(layout.s_cols[sk], lambda ev: above_plane_jacobian(ev, sk, sj, sl))]),
+                      (offset[sk, sj] - tol)[:, None], np.inf, lambda ev: above_plane(ev, sk, sj, sl, sly),
+                      [(layout.s_cols[sk], lambda ev: above_plane_jacobian(ev, sk, sj, sl, sly))]),
                 Group("clearance", [(Order.PENETRATION, int(k), int(j)) for k, j in zip(ak, aj, strict=True)], 1,
                       -tol, np.inf, lambda ev: knots.value(ev)[:, None],
                       [(layout.s_cols[ak], lambda ev: knots.row(ev)[:, None, :])])]  # fmt: skip
