@@ -166,7 +166,7 @@ def test_sigint_stops_a_solve_cleanly_and_keeps_the_older_plan(tmp_path):
     out.mkdir()
     (out / "report.json").write_text('{"status": "an older, good plan"}')
     for delay in (1.5, 2.5):
-        p = subprocess.Popen([sys.executable, "-m", "pdircol.cli", "plan", str(ROOT / "tasks" / "jump_forward_05.toml"),
+        p = subprocess.Popen([sys.executable, "-m", "pdircol.cli", "plan", str(ROOT / "tasks" / "walk_up_stairs.toml"),
                               "--out", str(out), "-q"], stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         time.sleep(delay)
         t0 = time.perf_counter()
@@ -185,7 +185,7 @@ def test_max_time_bounds_the_whole_plan(tmp_path):
     from pdircol.errors import TaskError
     from pdircol.ocp.task import load_task, parse_task
 
-    task = load_task(ROOT / "tasks" / "jump_forward_05.toml")  # ~500 iterations, ~10 s
+    task = load_task(ROOT / "tasks" / "walk_up_stairs.toml")  # ~170 iterations, ~50 s
     t0 = time.perf_counter()
     p = plan(task, out=tmp_path / "run", progress=False, max_time=1.0)
     assert time.perf_counter() - t0 < 4.0  # the limit, the build and the checks

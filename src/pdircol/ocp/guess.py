@@ -26,6 +26,8 @@ from ..model.terrain import EDGE_MARGIN, FLAT, Terrain
 from .layout import Layout
 
 DEFAULT_SWING_HEIGHT = 0.05
+# x m g: a wind-up guess that violates a friction cone by more than this moves through the stance instead
+WIND_UP_FRICTION_SLACK = 0.1
 GRAVITY = 9.81
 
 
@@ -149,10 +151,12 @@ def onto_terrain(layout: Layout, targets: np.ndarray, kt: np.ndarray, height: fl
 
 
 def follow_feet(layout: Layout, s_start: np.ndarray, s_goal: np.ndarray, base: np.ndarray, targets: np.ndarray,
-                kt: np.ndarray) -> None:  # fmt: skip
+                kt: np.ndarray, through_stance: bool = False) -> None:  # fmt: skip
     """Move the base's x, y and yaw with the feet (in place): the base covers the fraction of its way that the
     feet have covered of theirs, so it advances while feet swing and waits while all stand; in a flight phase
-    it moves at constant speed (no horizontal force in the air)."""
+    it moves at constant speed (no horizontal force in the air). Around a flight the stance phases wind up and
+    absorb in place (:func:`wind_up_progress`), or with ``through_stance`` the base keeps moving through them
+    (:func:`through_stance_progress`)."""
     p0, pf = targets[0], targets[-1]
     d = (pf - p0)[:, :2]
     moving = np.linalg.norm(d, axis=1) > 1e-6
@@ -160,23 +164,66 @@ def follow_feet(layout: Layout, s_start: np.ndarray, s_goal: np.ndarray, base: n
         return
     prog = np.einsum("kjc,jc->kj", targets[:, moving, :2] - p0[moving, :2], d[moving]) / np.sum(d[moving] ** 2, 1)
     a = np.clip(prog.mean(axis=1), 0.0, 1.0)
-    phases = list(zip(layout.phase_knots, layout.contacts, strict=True))
-    rate = np.zeros(len(phases))  # d a / dt in each flight phase
-    for p, (ks, mask) in enumerate(phases):
-        t0, t1 = kt[ks[0]], kt[ks[-1]]
-        if not any(mask) and t1 > t0:
-            rate[p] = (a[ks[-1]] - a[ks[0]]) / (t1 - t0)
-            a[ks] = a[ks[0]] + (kt[ks] - t0) * rate[p]
-    # around a flight, the stance phases wind up and absorb: leave/arrive with the flight's speed (Hermite)
-    for p, (ks, mask) in enumerate(phases):
-        t0, t1 = kt[ks[0]], kt[ks[-1]]
-        if any(mask) and t1 > t0:
-            v_in = rate[p - 1] if p > 0 else 0.0
-            v_out = rate[p + 1] if p + 1 < len(phases) else 0.0
-            s = (kt[ks] - t0) / (t1 - t0)
-            a[ks] += (t1 - t0) * (v_in * (s**3 - 2 * s**2 + s) + v_out * (s**3 - s**2))
+    a = (through_stance_progress if through_stance else wind_up_progress)(layout, a, kt)
     for i in (0, 1, 5):
         base[:, i] = s_start[i] + a * (s_goal[i] - s_start[i])
+
+
+def _flight_rates(layout: Layout, a: np.ndarray, kt: np.ndarray):
+    """Per phase: its duration, whether it is a flight, and the rate ``d a / dt`` of the feet's progress in it
+    (0 outside flights)."""
+    phases = list(zip(layout.phase_knots, layout.contacts, strict=True))
+    T = np.array([kt[ks[-1]] - kt[ks[0]] for ks, _ in phases])
+    flight = np.array([not any(m) for _, m in phases]) & (T > 0)
+    da = np.array([a[ks[-1]] - a[ks[0]] for ks, _ in phases])
+    return phases, T, flight, np.where(flight, da / np.where(T > 0, T, 1.0), 0.0), da
+
+
+def wind_up_progress(layout: Layout, a: np.ndarray, kt: np.ndarray) -> np.ndarray:
+    """The feet's progress ``a (K,)``, at constant rate in every flight, and in the stance phases around it a cubic
+    Hermite that leaves (arrives) with the flight's rate and the same progress at both ends: the base winds up
+    (back, then forward) and absorbs in place."""
+    phases, T, flight, rate, _ = _flight_rates(layout, a, kt)
+    out = a.copy()
+    for p, (ks, _) in enumerate(phases):
+        if flight[p]:
+            out[ks] = a[ks[0]] + (kt[ks] - kt[ks[0]]) * rate[p]
+    for p, (ks, _) in enumerate(phases):
+        if not flight[p] and T[p] > 0:
+            v_in = rate[p - 1] if p > 0 else 0.0
+            v_out = rate[p + 1] if p + 1 < len(phases) else 0.0
+            s = (kt[ks] - kt[ks[0]]) / T[p]
+            out[ks] += T[p] * (v_in * (s**3 - 2 * s**2 + s) + v_out * (s**3 - s**2))
+    return out
+
+
+def through_stance_progress(layout: Layout, a: np.ndarray, kt: np.ndarray) -> np.ndarray:
+    """The feet's progress ``a (K,)`` reshaped so that the base keeps moving through the stance phases next to a
+    flight: constant speed in the air, and in such a stance a constant acceleration from the speed it arrives with
+    to the one it leaves with (a take-off leans forward over the feet, a landing puts them ahead). The flights'
+    shares of the way are the feet's, all scaled by one factor so that the total is unchanged; phases away from
+    flights keep the feet's progress. ``a`` unchanged when no flight moves the base."""
+    phases, T, flight, rate, da = _flight_rates(layout, a, kt)
+    n = len(phases)
+    v_in = np.array([rate[p - 1] if p > 0 and flight[p - 1] else 0.0 for p in range(n)])
+    v_out = np.array([rate[p + 1] if p + 1 < n and flight[p + 1] else 0.0 for p in range(n)])
+    near = ~flight & (T > 0) & ((v_in != 0) | (v_out != 0))
+    flex = float(np.sum(rate[flight] * T[flight]) + np.sum(0.5 * (v_in + v_out)[near] * T[near]))
+    rest = float(a[-1] - a[0] - np.sum(da[~flight & ~near]))  # the share of the flights and the stances by them
+    if flex <= 1e-9 or rest <= 0:
+        return a
+    c = rest / flex
+    out, start = a.copy(), a[0]
+    for p, (ks, _) in enumerate(phases):
+        t = kt[ks] - kt[ks[0]]
+        if flight[p]:
+            out[ks] = start + c * rate[p] * t
+        elif near[p]:
+            out[ks] = start + c * (v_in[p] * t + 0.5 * (v_out[p] - v_in[p]) * t**2 / T[p])
+        else:
+            out[ks] = start + a[ks] - a[ks[0]]
+        start = out[ks[-1]]
+    return out
 
 
 def _neighbours(kt: np.ndarray, k: int) -> tuple[int, int]:
@@ -187,19 +234,20 @@ def _neighbours(kt: np.ndarray, k: int) -> tuple[int, int]:
 
 
 def sketch(layout: Layout, robot: Robot, s_goal: np.ndarray, swing_height: float, dts: np.ndarray,
-           terrain: Terrain = FLAT, s_start: np.ndarray | None = None) -> tuple[np.ndarray, dict]:  # fmt: skip
+           terrain: Terrain = FLAT, s_start: np.ndarray | None = None,
+           through_stance: bool = False) -> tuple[np.ndarray, dict]:  # fmt: skip
     """The initial guess ``y`` on ``layout`` with interval steps ``dts``, from ``s_start`` (default standing at the
     origin on the ground) to the goal pose ``s_goal`` (optimizer coordinates), swing feet lifted by ``swing_height``
     (a default if 0); on ``terrain`` the footholds on its surfaces and the base raised with the feet
-    (:func:`onto_terrain`). Returns ``(y, footholds)``, the footholds ``{(foot, first phase): (x, y)}`` (empty on
-    flat ground)."""
+    (:func:`onto_terrain`); ``through_stance``: see :func:`follow_feet`. Returns ``(y, footholds)``, the footholds
+    ``{(foot, first phase): (x, y)}`` (empty on flat ground)."""
     r = robot
     s_stand = from_pinocchio(robot.q_stand) if s_start is None else s_start
     kt = layout.knot_times(dts)
     base = base_path(layout, s_stand, s_goal, kt)
     height = swing_height if swing_height > 0 else DEFAULT_SWING_HEIGHT
     targets = foot_targets(layout, robot, s_stand, base, kt, height)
-    follow_feet(layout, s_stand, s_goal, base, targets, kt)
+    follow_feet(layout, s_stand, s_goal, base, targets, kt, through_stance)
     holds = {}
     if not terrain.flat:
         holds, support = onto_terrain(layout, targets, kt, height, terrain, robot.feet,

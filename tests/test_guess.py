@@ -1,0 +1,71 @@
+"""The default initial guess around flight phases: the stance phases wind up in place unless that needs friction the
+ground does not give; then the base moves through them at a speed that is continuous and piecewise linear."""
+
+import numpy as np
+
+from pdircol.model.coordinates import from_pinocchio
+from pdircol.ocp.guess import WIND_UP_FRICTION_SLACK, through_stance_progress, wind_up_progress
+from pdircol.ocp.layout import Layout
+from pdircol.ocp.task import parse_task
+from pdircol.planner import build
+
+FEET = ["lf_foot", "rf_foot", "lh_foot", "rh_foot"]
+
+
+def _layout():
+    return Layout([[int(c) for c in m] for m in ("1111", "0000", "1111")], (5, 8, 5), 18, 12)
+
+
+def _progress(lay, dts):
+    """A feet-like progress: 0 in the first stance, 0 -> 1 in the flight, 1 in the last."""
+    kt = lay.knot_times(dts)
+    ks = lay.phase_knots[1]
+    a = np.zeros(lay.n_knots)
+    a[ks] = (kt[ks] - kt[ks[0]]) / (kt[ks[-1]] - kt[ks[0]])
+    a[lay.phase_knots[2]] = 1.0
+    return a, kt
+
+
+def test_through_stance_progress_has_continuous_speed_constant_accelerations_and_the_same_total():
+    lay = _layout()
+    dts = np.full(lay.n_intervals, 0.05)
+    a, kt = _progress(lay, dts)
+    b = through_stance_progress(lay, a, kt)
+    (s0, fl, s2), T = lay.phase_knots, 0.2  # stance phases of 4 intervals of 0.05 s, a flight of 0.35 s
+    assert b[0] == 0.0 and abs(b[-1] - 1.0) < 1e-12
+    rate = np.diff(b[fl]) / np.diff(kt[fl])
+    assert np.allclose(rate, rate[0])  # constant speed in the air
+    # take-off: from rest, a constant acceleration to the flight's speed; the landing: back to rest
+    assert abs(b[s0[-1]] - b[s0[0]] - 0.5 * rate[0] * T) < 1e-12
+    assert abs(b[s2[-1]] - b[s2[0]] - 0.5 * rate[0] * T) < 1e-12
+    assert np.allclose(np.diff(b[s0], 2), np.diff(b[s0], 2)[0]) and np.diff(b[s0], 2)[0] > 0
+    # the flight's share of the way: 0.35 / (0.35 + 0.2 / 2 + 0.2 / 2)
+    assert abs(b[fl[-1]] - b[fl[0]] - 0.35 / 0.55) < 1e-12
+    # the wind-up keeps each stance's progress: back, then forward
+    w = wind_up_progress(lay, a, kt)
+    assert w[s0[-1]] == w[s0[0]] == 0.0 and w[s0].min() < 0.0
+    # nothing moves in the air: both leave the progress alone
+    still = np.zeros(lay.n_knots)
+    assert np.array_equal(through_stance_progress(lay, still, kt), still)
+
+
+def _jump(x):
+    return parse_task({"name": "j", "robot": {"model": "hyq", "feet": FEET},
+                       "phases": {"contacts": ["1111", "0000", "1111"]}, "goal": {"x": [x, float("inf")]},
+                       "limits": {"torque": 120.0, "friction": 0.4}})  # fmt: skip
+
+
+def test_a_long_jump_starts_moving_through_the_stance_where_winding_up_would_slip():
+    robot, tr = build(_jump(0.5))
+    mg = robot.mass * robot.gravity
+    y = tr.initial_guess()
+    wind_up = np.clip(tr._sketch()[0], tr.lb, tr.ub)
+    assert tr._wind_up_friction(wind_up) > 2 * WIND_UP_FRICTION_SLACK * mg  # 0.27 m g beyond the cone
+    assert tr._wind_up_friction(y) < 0.4 * tr._wind_up_friction(wind_up)  # 0.10 m g
+    S = tr.split(y)[0]
+    stance = tr.layout.phase_knots[0]
+    assert np.all(np.diff(S[stance, 0]) >= -1e-9) and S[stance[-1], 0] > 0.05  # leaning forward at take-off
+    # a short jump keeps the wind-up (within the cones): the guess is the wind-up sketch
+    _, short = build(_jump(0.2))
+    assert np.array_equal(short.initial_guess(), np.clip(short._sketch()[0], short.lb, short.ub))
+    assert np.allclose(from_pinocchio(robot.q_stand)[6:], S[0, 6:])
