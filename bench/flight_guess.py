@@ -53,7 +53,7 @@ def main():
         task, mg = tr.task, robot.mass * robot.gravity
         wind_up = np.clip(tr._sketch()[0], tr.lb, tr.ub)
         through = np.clip(tr._sketch(through_stance=True)[0], tr.lb, tr.ub)
-        violation = tr._wind_up_friction(wind_up) / mg
+        violation = tr.cone_violation(wind_up) / mg
         row = {"task": task.name, "wind_up_violation_mg": violation,
                "default": "through" if violation > WIND_UP_FRICTION_SLACK else "wind-up",
                "wind_up": solve_from(task, robot, tr, wind_up), "through": solve_from(task, robot, tr, through)}

@@ -60,8 +60,8 @@ def test_a_long_jump_starts_moving_through_the_stance_where_winding_up_would_sli
     mg = robot.mass * robot.gravity
     y = tr.initial_guess()
     wind_up = np.clip(tr._sketch()[0], tr.lb, tr.ub)
-    assert tr._wind_up_friction(wind_up) > 2 * WIND_UP_FRICTION_SLACK * mg  # 0.27 m g beyond the cone
-    assert tr._wind_up_friction(y) < 0.4 * tr._wind_up_friction(wind_up)  # 0.10 m g
+    assert tr.cone_violation(wind_up) > 2 * WIND_UP_FRICTION_SLACK * mg  # 0.27 m g beyond the cone
+    assert tr.cone_violation(y) < 0.4 * tr.cone_violation(wind_up)  # 0.10 m g
     S = tr.split(y)[0]
     stance = tr.layout.phase_knots[0]
     assert np.all(np.diff(S[stance, 0]) >= -1e-9) and S[stance[-1], 0] > 0.05  # leaning forward at take-off

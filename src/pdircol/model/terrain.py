@@ -175,6 +175,10 @@ class Terrain:
     def surface_height(self, surface: int, px: float = 0.0, py: float = 0.0) -> float:
         return 0.0 if surface == -1 else float(self.boxes[surface].top(px, py))
 
+    def surface_gradient(self, surface: int | None) -> tuple[float, float]:
+        """``(dz/dx, dz/dy)`` of ``surface`` (a box's index; -1 the ground, None no surface: level)."""
+        return self.boxes[surface].gradient if surface is not None and surface >= 0 else (0.0, 0.0)
+
     def surface_frame(self, px, py) -> np.ndarray:
         """``(..., 3, 3)`` rotations whose third column is the normal of the surface at each point (world z on the
         ground, boxes and gaps; tilted on ramps), the first the uphill tangent."""
@@ -294,9 +298,11 @@ class Terrain:
         boxes = []
         for b in self.boxes:
             x, y = (b.x[0] - radius, b.x[1] + radius), (b.y[0] - radius, b.y[1] + radius)
-            span = x if b.axis == 0 else y
-            low = float(b.top(span[0], span[0])) if b.rise else b.height
-            boxes.append(Box(x, y, low, b.slope * (span[1] - span[0]) if b.rise else 0.0, b.friction, b.axis))
+            if b.rise:  # the ramp's plane continued over the margin: its top at the widened low end, its rise
+                span = x if b.axis == 0 else y
+                boxes.append(Box(x, y, float(b.top(x[0], y[0])), b.slope * (span[1] - span[0]), b.friction, b.axis))
+            else:
+                boxes.append(Box(x, y, b.height, 0.0, b.friction, b.axis))
         return Terrain(self.ground, tuple(boxes), self.gaps, self.friction)
 
     # files ----------------------------------------------------------------------------------------

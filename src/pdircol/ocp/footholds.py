@@ -64,7 +64,7 @@ def plane_under(terrain: Terrain, robot, s: np.ndarray) -> tuple[float, float, f
         i = terrain.surface(float(x), float(y))
         if i is None:
             return f"{name} (x={x:.2f}, y={y:.2f}) has no surface under it (a gap, or no ground there)"
-        sx, sy = terrain.boxes[i].gradient if i >= 0 else (0.0, 0.0)
+        sx, sy = terrain.surface_gradient(i)
         h = terrain.surface_height(i, float(x), float(y))
         planes.add((round(h - sx * float(x) - sy * float(y), 12), round(sx, 12), round(sy, 12)))
     if len(planes) > 1:
@@ -164,7 +164,7 @@ def assign(terrain: Terrain, contacts, feet, holds: dict) -> dict:
         if p0 == 0:
             s = terrain.surface(x, y)
             h = terrain.surface_height(s, x, y) if s is not None else 0.0
-            sx, sy = terrain.boxes[s].gradient if s is not None and s >= 0 else (0.0, 0.0)
+            sx, sy = terrain.surface_gradient(s)
             region = Region((x, x), (y, y), h, -1 if s is None else s, sx, x, sy, y)
         if region is None or region.x[0] > region.x[1] or region.y[0] > region.y[1]:
             raise TaskError("terrain", f"no foothold for {feet[j]} near x={x:.2f}, y={y:.2f} in phase {p0} "

@@ -91,27 +91,25 @@ class Transcription:
         Around flights the stance phases first wind up in place; if that needs friction the ground does not give
         (a cone row of the guess violated by more than ``WIND_UP_FRICTION_SLACK`` m g), the base moves through
         them instead (:func:`pdircol.ocp.guess.through_stance_progress`). Measured over the 37 shipped, minimal and
-        user tasks with flights: the six whose wind-up violated the cones by 0.19-0.33 m g took 164-530 iterations
-        (hop_down_from_box 530), through the stance 45-120; where the wind-up is within 0.05 m g the two are a
-        coin toss per task (jump_forward median of 5 starts 48 vs 74, a1_jump 193 vs 43)."""
+        user tasks with flights (``bench/flight_guess.py``): the seven whose wind-up violated the cones by
+        0.11-0.33 m g took 164-530 iterations (hop_down_from_box 530), through the stance 45-229; where the
+        wind-up is within 0.05 m g the two are a coin toss per task (jump_forward median of 5 starts 48 vs 74,
+        a1_jump 193 vs 43)."""
         y = self._sketch()[0] if self._guess is None else self._guess
         y = np.clip(y, self.lb, self.ub)
-        if self._wind_up_friction(y) > WIND_UP_FRICTION_SLACK * self.robot.mass * self.robot.gravity:
+        flights = any(not any(m) for m in self.layout.contacts)
+        if flights and self.cone_violation(y) > WIND_UP_FRICTION_SLACK * self.robot.mass * self.robot.gravity:
             y = np.clip(self._sketch(through_stance=True)[0], self.lb, self.ub)
         return y
 
-    def _wind_up_friction(self, y) -> float:
-        """The largest violation (N) of a friction-cone row at ``y`` (0 without flights next to stance phases, where
-        the two sketches are the same)."""
-        lay = self.layout
-        if not any(not any(m) for m in lay.contacts):
-            return 0.0
+    def cone_violation(self, y) -> float:
+        """The largest violation (N) of a friction-cone row (contact forces at the knots and midpoints) at ``y``."""
         st = self.constraint_structure()
         rows = np.isin(np.asarray(st.names), ["friction_knot", "friction_mid"])
         if not rows.any():
             return 0.0
         g = self.constraint_values(y)[rows]
-        return float(np.max(np.maximum(g - st.hi[rows], 0.0), initial=0.0))
+        return float(np.max(g - st.hi[rows], initial=0.0))
 
     def _sketch(self, through_stance: bool = False):
         t, lay = self.task, self.layout
