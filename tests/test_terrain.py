@@ -357,3 +357,120 @@ def test_friction_per_surface_reaches_the_cones_the_checks_and_the_simulator():
     with pytest.raises(TaskError, match=re.escape("terrain.boxes[0].friction")):
         parse_task(_doc(boxes=[{"x": [0.55, 1.5], "y": [-1, 1], "height": 0.05, "friction": -1}]))
     assert mujoco  # the simulator is importable here
+
+
+def test_turned_boxes_and_ramps_heights_normals_regions_and_clearance():
+    """A ramp turned 30 deg about its centre: heights along its own axis, the gradient turned with it, the normal,
+    its foothold region in its own frame, the ground's region beside it, the nearest foothold, the clearance field
+    (covers it, gradient against finite differences), the file round trip; yaw 0 is the axis-aligned box."""
+    yaw = np.radians(30.0)
+    t = parse_task(_doc(ramps=[{"x": [0.4, 1.0], "y": [-0.5, 0.5], "z": [0.0, 0.15], "yaw_deg": 30.0}])).terrain
+    (b,) = t.boxes
+    assert b.yaw == pytest.approx(yaw) and b.centre == (0.7, 0.0)
+    axis = np.array([np.cos(yaw), np.sin(yaw)])
+    d = np.array([-0.29, 0.0, 0.25, 0.29, 0.31])
+    P = np.array(b.centre) + d[:, None] * axis  # along the ramp's own x through its centre
+    np.testing.assert_allclose(t.height(P[:, 0], P[:, 1]), [0.0025, 0.075, 0.1375, 0.1475, 0.0])  # 0.31: off it
+    np.testing.assert_allclose(b.gradient, 0.25 * axis)  # the slope 0.15 / 0.6, uphill along the turned x
+    n = t.surface_frame(*b.centre)[:, 2]
+    np.testing.assert_allclose(n, np.array([-0.25 * axis[0], -0.25 * axis[1], 1.0]) / np.hypot(0.25, 1.0))
+    r = t.region(*b.centre)
+    assert r.surface == 0 and r.yaw == pytest.approx(yaw) and r.x == (0.4 + EDGE_MARGIN, 1.0 - EDGE_MARGIN)
+    for p in P[:4]:  # the region's plane is the true top
+        assert r.height_at(*p) == pytest.approx(float(t.height(*p)))
+    g = t.region(0.0, 0.0)  # the ground before the ramp: bounded in the ramp's frame by its near edge
+    assert g.surface == -1 and g.yaw == pytest.approx(yaw) and g.x[1] == pytest.approx(0.4 - EDGE_MARGIN)
+    x, y = t.nearest_foothold(*(np.array(b.centre) - 0.28 * axis))  # just inside the low edge: into the margin
+    ux, _ = b.local(x, y)
+    assert ux == pytest.approx(0.4 + EDGE_MARGIN) and t.in_foothold_region(x, y)
+    xs, ys = np.meshgrid(np.linspace(0.0, 1.4, 141), np.linspace(-0.7, 0.7, 141))
+    h, hx, hy = t.clearance_height(xs, ys)
+    assert np.all(h >= np.maximum(t.height(xs, ys), 0.0) - 1e-4 * 0.15)
+    eps, px, py = 1e-7, np.array([0.69, 0.45, 0.9, 0.7]), np.array([-0.58, 0.3, 0.1, 0.0])
+    _, gx, gy = t.clearance_height(px, py)
+    fx = (t.clearance_height(px + eps, py)[0] - t.clearance_height(px - eps, py)[0]) / (2 * eps)
+    fy = (t.clearance_height(px, py + eps)[0] - t.clearance_height(px, py - eps)[0]) / (2 * eps)
+    np.testing.assert_allclose(gx, fx, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(gy, fy, rtol=1e-5, atol=1e-6)
+    assert Terrain.from_dict(t.as_dict()) == t and t.as_dict()["ramps"][0]["yaw_deg"] == pytest.approx(30.0)
+    level = Box((0.4, 1.0), (-0.5, 0.5), 0.1, yaw=0.0)
+    assert level.local(0.3, 0.2) == (0.3, 0.2) and level.gradient == (0.0, 0.0)
+
+
+def test_turned_box_constraints_match_finite_differences():
+    """The foothold rows in a turned box's frame (landing on it), guards, clearance and stance on it."""
+    doc = _doc(boxes=[{"x": [0.55, 1.8], "y": [-0.6, 0.6], "height": 0.05, "yaw_deg": 25.0}])
+    tr, _ = _fd_check(parse_task(doc), {"foothold", "guard", "guard_approach", "clearance", "clearance_mid",
+                                        "penetration"})
+    assert any(r.yaw and r.surface == 0 for r in tr.task.footholds.values())
+
+
+@pytest.mark.parametrize("boxes, ok", [
+    # axis-aligned bounding rectangles overlap, the turned boxes do not
+    ([{"x": [0.0, 1.0], "y": [-0.1, 0.1], "yaw_deg": 45}, {"x": [0.75, 1.0], "y": [0.6, 0.8]}], True),
+    # they do
+    ([{"x": [0.0, 1.0], "y": [-0.1, 0.1], "yaw_deg": 45}, {"x": [0.55, 0.75], "y": [0.0, 0.2]}], False),
+])  # fmt: skip
+def test_overlap_of_turned_boxes_is_what_they_cover(boxes, ok):
+    boxes = [dict(e, height=0.05 * (i + 1)) for i, e in enumerate(boxes)]
+    doc = _doc(boxes=boxes)
+    doc["phases"]["contacts"] = ["1111"]
+    doc["start"] = {"x": -3.0}
+    if ok:
+        assert len(parse_task(doc).terrain.boxes) == 2
+    else:
+        with pytest.raises(TaskError, match="overlaps boxes"):
+            parse_task(doc)
+
+
+def test_a_bad_yaw_names_its_field():
+    for bad, message in ((float("inf"), "finite angle"), (float("nan"), "expected a number"), ("30", "a number")):
+        with pytest.raises(TaskError, match=message) as e:
+            parse_task(_doc(boxes=[{"x": [0.5, 1.0], "y": [-1, 1], "height": 0.1, "yaw_deg": bad}]))
+        assert e.value.field == "terrain.boxes[0].yaw_deg"
+
+
+def test_turned_boxes_in_the_simulator_are_the_planners():
+    """MuJoCo's turned box and ramp: rays from above hit them at the planner's heights (the floor's offset under the
+    foot spheres aside)."""
+    import mujoco
+
+    from pdircol.model.robot import load_robot
+    from pdircol.sim.mujoco_model import build_sim_model
+
+    t = parse_task(_doc(boxes=[{"x": [1.5, 2.0], "y": [-0.3, 0.3], "height": 0.1, "yaw_deg": 35.0}],
+                        ramps=[{"x": [2.5, 3.5], "y": [-0.5, 0.5], "z": [0.0, 0.2], "yaw_deg": -20.0}])).terrain
+    sim = build_sim_model(load_robot("hyq", FEET), terrain=t)
+    m, d = sim.model, mujoco.MjData(sim.model)
+    mujoco.mj_forward(m, d)
+    rng = np.random.default_rng(3)
+    pts = np.concatenate([rng.uniform([1.4, -0.5], [2.1, 0.5], (60, 2)), rng.uniform([2.3, -0.8], [3.7, 0.8], (60, 2))])
+    geomid = np.zeros(1, dtype=np.int32)
+    robot_body = m.geom_bodyid
+    for x, y in pts:
+        h = float(t.height(x, y))
+        if not np.isfinite(h):
+            continue
+        dist = mujoco.mj_ray(m, d, np.array([x, y, 2.0]), np.array([0.0, 0.0, -1.0]), None, 1, -1, geomid)
+        assert robot_body[geomid[0]] == 0  # a world geom: terrain or floor
+        assert 2.0 - dist - sim.floor_height == pytest.approx(h, abs=1e-6), (x, y)
+
+
+def test_a_trot_onto_a_turned_platform_is_accurate_stays_on_it_and_tracks():
+    """tasks/trot_onto_turned_platform: the platform's edge at 30 deg to the path; the front feet land on it inside
+    its margin in its own frame, the hind feet before its edge, and the plan tracks on the same turned box."""
+    from pdircol.planner import plan
+    from pdircol.tracking import track
+
+    p = plan(load_task(ROOT / "tasks" / "trot_onto_turned_platform.toml"), progress=False)
+    assert p.ok
+    c = p.report["checks"]
+    assert c["foot_on_surface_error_max_m"] <= 1e-3 and c["penetration_max_dense"] <= 2e-4
+    (b,) = p.task.terrain.boxes
+    on_it = [r for r in p.task.footholds.values() if r.surface == 0]
+    assert len(on_it) >= 2 and all(r.yaw == pytest.approx(np.radians(30.0)) for r in on_it)
+    P = p.trajectory.robot.foot_positions(p.trajectory.q[-1])
+    ux, uy = b.local(P[:2, 0], P[:2, 1])  # the front feet at the end: on the platform, the margin kept
+    assert np.all(ux >= b.x[0] + EDGE_MARGIN - 1e-3) and np.all(np.abs(P[:2, 2] - b.height) < 1e-3)
+    m = track(p, progress=False, plot=False)
+    assert not m["fell"] and m["base_pos_err_final_m"] < 0.02

@@ -107,6 +107,11 @@ class Robot:
     def gravity(self) -> float:
         return float(np.linalg.norm(self.model.gravity.linear))
 
+    @property
+    def weight(self) -> float:
+        """``m g`` (N), the robot's weight: the scale of its contact forces."""
+        return self.mass * self.gravity
+
     def hip_joints(self) -> list[int]:
         """For every foot, the first joint of its leg (the joint on the path to the root whose parent is the
         floating base)."""
@@ -442,7 +447,7 @@ def _assume_torque_limits(robot: Robot) -> None:
     """Without ``limits.torque``: the model's effort limits, unless missing or far above what the robot's weight
     and legs need (:data:`TORQUE_IMPLAUSIBLE` m g h); then :data:`ASSUMED_TORQUE` m g h, said in
     ``robot.assumptions``."""
-    need = robot.mass * robot.gravity * robot.leg_height
+    need = robot.weight * robot.leg_height
     tau = robot.tau_limit
     if np.all(np.isfinite(tau)) and np.all(tau > 0) and tau.max() <= TORQUE_IMPLAUSIBLE * need:
         return

@@ -30,20 +30,47 @@ SMOOTH_SHIFT = 10 * SMOOTH_WIDTH  # m, how far the smoothed box reaches beyond t
 
 @dataclass(frozen=True)
 class Box:
-    """An axis-aligned block on the ground: ``x = [lo, hi]``, ``y = [lo, hi]`` (m), top at ``height`` (m) at the low
-    end of its ``axis`` (0: x, 1: y) rising by ``rise`` (m) to the high end (a ramp; 0 for a box); ``friction``: its
-    top's coefficient (None: the terrain's)."""
+    """A block on the ground: ``x = [lo, hi]``, ``y = [lo, hi]`` (m) in its own frame, turned by ``yaw`` (rad, about
+    z through its centre; 0: axis-aligned), top at ``height`` (m) at the low end of its ``axis`` (0: its x, 1: its
+    y) rising by ``rise`` (m) to the high end (a ramp; 0 for a box); ``friction``: its top's coefficient (None: the
+    terrain's)."""
 
     x: tuple[float, float]
     y: tuple[float, float]
     height: float
     rise: float = 0.0
     friction: float | None = None
-    axis: int = 0  # the ramp rises along x (0) or y (1)
+    axis: int = 0  # the ramp rises along its x (0) or y (1)
+    yaw: float = 0.0
+
+    @property
+    def centre(self) -> tuple[float, float]:
+        return (self.x[0] + self.x[1]) / 2, (self.y[0] + self.y[1]) / 2
+
+    @property
+    def rotation(self) -> np.ndarray:
+        """The 2x2 rotation from the box's frame to the world."""
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        return np.array([[c, -s], [s, c]])
+
+    def local(self, px, py):
+        """World ``(px, py)`` in the box's frame (the coordinates its ``x``, ``y`` bounds are given in): the same
+        numbers when ``yaw`` is 0."""
+        return to_frame(px, py, self.yaw, self.centre)
+
+    def world(self, ux, uy):
+        """Box-frame ``(ux, uy)`` in the world (the inverse of :meth:`local`)."""
+        return from_frame(ux, uy, self.yaw, self.centre)
+
+    def corners(self) -> np.ndarray:
+        """``(4, 2)`` world corners, counter-clockwise from the box frame's ``(x lo, y lo)``."""
+        (x0, x1), (y0, y1) = self.x, self.y
+        ux, uy = np.array([x0, x1, x1, x0]), np.array([y0, y0, y1, y1])
+        return np.stack(self.world(ux, uy), axis=-1).astype(float)
 
     @property
     def span(self) -> tuple[float, float]:
-        """The extent along the rising axis."""
+        """The extent along the rising axis (box frame)."""
         return self.x if self.axis == 0 else self.y
 
     @property
@@ -53,14 +80,19 @@ class Box:
 
     @property
     def gradient(self) -> tuple[float, float]:
-        """``(dz/dx, dz/dy)`` of the top."""
-        return (self.slope, 0.0) if self.axis == 0 else (0.0, self.slope)
+        """``(dz/dx, dz/dy)`` of the top, in the world."""
+        g = (self.slope, 0.0) if self.axis == 0 else (0.0, self.slope)
+        if not self.yaw:
+            return g
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        return c * g[0] - s * g[1], s * g[0] + c * g[1]
 
     def top(self, px, py=0.0):
-        """The height of the top at ``(px, py)``."""
+        """The height of the top at world ``(px, py)``."""
         if not self.rise:
             return self.height
-        c = np.asarray(px if self.axis == 0 else py, dtype=float)
+        ux, uy = self.local(px, py)
+        c = np.asarray(ux if self.axis == 0 else uy, dtype=float)
         return self.height + self.slope * (c - self.span[0])
 
     @property
@@ -68,8 +100,17 @@ class Box:
         return self.height + max(self.rise, 0.0)
 
     def contains(self, px, py, margin: float = 0.0):
-        return (px >= self.x[0] - margin) & (px <= self.x[1] + margin) & (py >= self.y[0] - margin) & (
-            py <= self.y[1] + margin)  # fmt: skip
+        ux, uy = self.local(px, py)
+        return (ux >= self.x[0] - margin) & (ux <= self.x[1] + margin) & (uy >= self.y[0] - margin) & (
+            uy <= self.y[1] + margin)  # fmt: skip
+
+    def extent_in(self, yaw: float, centre: tuple[float, float]) -> tuple[tuple, tuple]:
+        """``(x, y)`` bounds of the box in the frame turned by ``yaw`` about ``centre``: its own when the frame is
+        its own, else those of its corners (its bounding rectangle there)."""
+        if yaw == self.yaw:
+            return self.x, self.y
+        ux, uy = to_frame(self.corners()[:, 0], self.corners()[:, 1], yaw, centre)
+        return (float(ux.min()), float(ux.max())), (float(uy.min()), float(uy.max()))
 
 
 @dataclass(frozen=True)
@@ -86,9 +127,10 @@ class Gap:
 
 @dataclass(frozen=True)
 class Region:
-    """Where a stance foot may stand: ``x``, ``y`` bounds (a rectangle, possibly unbounded) and the surface's height
-    there, ``height + slope (x - x_ref) + slope_y (y - y_ref)``. ``surface``: -1 for the ground, else the index of
-    the box."""
+    """Where a stance foot may stand: ``x``, ``y`` bounds (a rectangle, possibly unbounded, in the frame turned by
+    ``yaw`` about ``centre``: a turned box's own frame; the world's when ``yaw`` is 0) and the surface's height there,
+    ``height + slope (x - x_ref) + slope_y (y - y_ref)`` (world x, y). ``surface``: -1 for the ground, else the
+    index of the box."""
 
     x: tuple[float, float]
     y: tuple[float, float]
@@ -98,9 +140,18 @@ class Region:
     x_ref: float = 0.0
     slope_y: float = 0.0
     y_ref: float = 0.0
+    yaw: float = 0.0
+    centre: tuple[float, float] = (0.0, 0.0)
 
     def height_at(self, px, py=0.0):
         return self.height + self.slope * (px - self.x_ref) + self.slope_y * (py - self.y_ref)
+
+    def local(self, px, py):
+        """World ``(px, py)`` in the region's frame (the numbers its bounds are given in)."""
+        return to_frame(px, py, self.yaw, self.centre)
+
+    def world(self, ux, uy):
+        return from_frame(ux, uy, self.yaw, self.centre)
 
     @property
     def offset(self) -> float:
@@ -112,7 +163,26 @@ class Region:
         """The highest point of the region's surface."""
         if not (self.slope or self.slope_y):
             return self.height
-        return float(max(self.height_at(x, y) for x in self.x for y in self.y if np.isfinite(x) and np.isfinite(y)))
+        return float(max(self.height_at(*self.world(x, y)) for x in self.x for y in self.y
+                         if np.isfinite(x) and np.isfinite(y)))  # fmt: skip
+
+
+def to_frame(px, py, yaw: float, centre: tuple[float, float]):
+    """World ``(px, py)`` in the frame turned by ``yaw`` about ``centre`` (unchanged for ``yaw`` 0)."""
+    if not yaw:
+        return px, py
+    (cx, cy), c, s = centre, math.cos(yaw), math.sin(yaw)
+    dx, dy = np.asarray(px, dtype=float) - cx, np.asarray(py, dtype=float) - cy
+    return cx + c * dx + s * dy, cy - s * dx + c * dy
+
+
+def from_frame(ux, uy, yaw: float, centre: tuple[float, float]):
+    """The inverse of :func:`to_frame`."""
+    if not yaw:
+        return ux, uy
+    (cx, cy), c, s = centre, math.cos(yaw), math.sin(yaw)
+    dx, dy = np.asarray(ux, dtype=float) - cx, np.asarray(uy, dtype=float) - cy
+    return cx + c * dx - s * dy, cy + s * dx + c * dy
 
 
 @dataclass(frozen=True)
@@ -194,24 +264,32 @@ class Terrain:
 
     # footholds ------------------------------------------------------------------------------------
     def region(self, px: float, py: float, margin: float = EDGE_MARGIN) -> Region | None:
-        """The foothold region of the surface at ``(px, py)``: a box's rectangle shrunk by ``margin``, or for the
-        ground the side of every box and gap the point is on (the one with the most room), kept ``margin`` away.
-        None when there is no surface there."""
+        """The foothold region of the surface at ``(px, py)``: a box's rectangle shrunk by ``margin`` (in its own
+        frame), or for the ground the side of every box and gap the point is on (the one with the most room), kept
+        ``margin`` away. None when there is no surface there.
+
+        The ground's region is a rectangle in one frame: that of the nearest box when there are no gaps, else the
+        world's; a box turned against that frame counts with its bounding rectangle there (a foothold keeps at least
+        ``margin`` from the box, more near its corners)."""
         s = self.surface(px, py)
         if s is None:
             return None
         if s >= 0:
             b = self.boxes[s]
             sx, sy = b.gradient
+            x_ref, y_ref = b.world(b.x[0], b.y[0])  # the top is `height` at the box frame's (x lo, y lo)
             return Region((b.x[0] + margin, b.x[1] - margin), (b.y[0] + margin, b.y[1] - margin), b.height, s,
-                          sx, b.x[0], sy, b.y[0])  # fmt: skip
+                          sx, float(x_ref), sy, float(y_ref), b.yaw, b.centre)  # fmt: skip
+        yaw, centre = self._ground_frame(px, py)
+        ux, uy = to_frame(px, py, yaw, centre)
         x_lo, x_hi, y_lo, y_hi = -np.inf, np.inf, -np.inf, np.inf
-        for obstacle in (*self.boxes, *self.gaps):
+        extents = [b.extent_in(yaw, centre) for b in self.boxes] + [(g.x, g.y) for g in self.gaps]
+        for ox, oy in extents:
             sides = [  # (room on that side, the bound it sets)
-                (obstacle.x[0] - px, ("x_hi", obstacle.x[0] - margin)),
-                (px - obstacle.x[1], ("x_lo", obstacle.x[1] + margin)),
-                (obstacle.y[0] - py, ("y_hi", obstacle.y[0] - margin)),
-                (py - obstacle.y[1], ("y_lo", obstacle.y[1] + margin)),
+                (ox[0] - ux, ("x_hi", ox[0] - margin)),
+                (ux - ox[1], ("x_lo", ox[1] + margin)),
+                (oy[0] - uy, ("y_hi", oy[0] - margin)),
+                (uy - oy[1], ("y_lo", oy[1] + margin)),
             ]
             _, (which, value) = max(sides, key=lambda item: item[0])
             if which == "x_hi":
@@ -222,7 +300,19 @@ class Terrain:
                 y_hi = min(y_hi, value)
             else:
                 y_lo = max(y_lo, value)
-        return Region((x_lo, x_hi), (y_lo, y_hi), 0.0, -1)
+        return Region((x_lo, x_hi), (y_lo, y_hi), 0.0, -1, yaw=yaw, centre=centre)
+
+    def _ground_frame(self, px: float, py: float) -> tuple[float, tuple[float, float]]:
+        """``(yaw, centre)`` of the frame the ground's region at ``(px, py)`` is a rectangle in (:meth:`region`)."""
+        if self.gaps or not any(b.yaw for b in self.boxes):
+            return 0.0, (0.0, 0.0)
+
+        def distance(b):
+            ux, uy = b.local(px, py)
+            return math.hypot(max(b.x[0] - ux, 0.0, ux - b.x[1]), max(b.y[0] - uy, 0.0, uy - b.y[1]))
+
+        b = min(self.boxes, key=distance)
+        return b.yaw, b.centre
 
     def in_foothold_region(self, px, py, margin: float = EDGE_MARGIN) -> np.ndarray:
         """Whether each point lies in a foothold region (:meth:`region`): on a box or ramp at least ``margin`` inside
@@ -245,7 +335,8 @@ class Terrain:
             r = self.region(x, y, margin)
             if r is None or r.x[0] > r.x[1] or r.y[0] > r.y[1]:
                 continue
-            cx, cy = float(np.clip(px, *r.x)), float(np.clip(py, *r.y))
+            ux, uy = r.local(px, py)
+            cx, cy = (float(c) for c in r.world(float(np.clip(ux, *r.x)), float(np.clip(uy, *r.y))))
             if self.surface(cx, cy) == r.surface:
                 candidates.append((math.hypot(cx - px, cy - py), cx, cy))
         if not candidates:
@@ -254,13 +345,15 @@ class Terrain:
         return cx, cy
 
     def _escape_points(self, px, py, margin):
-        """Points just outside every box and gap edge near ``(px, py)`` (candidates for a nearer foothold)."""
+        """Points just outside and inside every box and gap edge near ``(px, py)`` (candidates for a nearer
+        foothold; a box's in its own frame)."""
         d = margin + 1e-3
         for o in (*self.boxes, *self.gaps):
-            for x, y in ((o.x[0] - d, py), (o.x[1] + d, py), (px, o.y[0] - d), (px, o.y[1] + d),
-                         (o.x[0] + d, py), (o.x[1] - d, py), (px, o.y[0] + d), (px, o.y[1] - d)):  # fmt: skip
+            ux, uy = o.local(px, py) if isinstance(o, Box) else (px, py)
+            for x, y in ((o.x[0] - d, uy), (o.x[1] + d, uy), (ux, o.y[0] - d), (ux, o.y[1] + d),
+                         (o.x[0] + d, uy), (o.x[1] - d, uy), (ux, o.y[0] + d), (ux, o.y[1] - d)):  # fmt: skip
                 if math.isfinite(x) and math.isfinite(y):
-                    yield x, y
+                    yield tuple(float(c) for c in o.world(x, y)) if isinstance(o, Box) else (x, y)
 
     # clearance ------------------------------------------------------------------------------------
     def clearance_height(self, px, py):
@@ -275,18 +368,24 @@ class Terrain:
         w, sh = SMOOTH_WIDTH, SMOOTH_SHIFT
         terms, dterms_x, dterms_y = [np.zeros(px.shape)], [np.zeros(px.shape)], [np.zeros(px.shape)]
         for b in self.boxes:
-            ex = [_sigmoid((px - b.x[0] + sh) / w), _sigmoid((b.x[1] + sh - px) / w)]
-            ey = [_sigmoid((py - b.y[0] + sh) / w), _sigmoid((b.y[1] + sh - py) / w)]
+            ux, uy = b.local(px, py)  # in the box's frame; the gradient turned back to the world's below
+            ex = [_sigmoid((ux - b.x[0] + sh) / w), _sigmoid((b.x[1] + sh - ux) / w)]
+            ey = [_sigmoid((uy - b.y[0] + sh) / w), _sigmoid((b.y[1] + sh - uy) / w)]
             ind = ex[0] * ex[1] * ey[0] * ey[1]
             dx = ey[0] * ey[1] * (ex[0] * (1 - ex[0]) * ex[1] - ex[0] * ex[1] * (1 - ex[1])) / w
             dy = ex[0] * ex[1] * (ey[0] * (1 - ey[0]) * ey[1] - ey[0] * ey[1] * (1 - ey[1])) / w
             # a ramp's top continues its plane over the smoothed edges, at least its lower end's height
             top = np.clip(b.top(px, py), min(b.height, b.height + b.rise), b.top_max) if b.rise else b.height
-            c = px if b.axis == 0 else py
+            c = ux if b.axis == 0 else uy
             dtop = np.where((c > b.span[0]) & (c < b.span[1]), b.slope, 0.0) if b.rise else 0.0
+            gx = top * dx + (dtop * ind if b.axis == 0 else 0.0)
+            gy = top * dy + (dtop * ind if b.axis == 1 else 0.0)
+            if b.yaw:
+                co, si = math.cos(b.yaw), math.sin(b.yaw)
+                gx, gy = co * gx - si * gy, si * gx + co * gy
             terms.append(top * ind)
-            dterms_x.append(top * dx + (dtop * ind if b.axis == 0 else 0.0))
-            dterms_y.append(top * dy + (dtop * ind if b.axis == 1 else 0.0))
+            dterms_x.append(gx)
+            dterms_y.append(gy)
         return sum(terms), sum(dterms_x), sum(dterms_y)
 
     def inflated(self, radius: float) -> Terrain:
@@ -300,9 +399,10 @@ class Terrain:
             x, y = (b.x[0] - radius, b.x[1] + radius), (b.y[0] - radius, b.y[1] + radius)
             if b.rise:  # the ramp's plane continued over the margin: its top at the widened low end, its rise
                 span = x if b.axis == 0 else y
-                boxes.append(Box(x, y, float(b.top(x[0], y[0])), b.slope * (span[1] - span[0]), b.friction, b.axis))
+                boxes.append(Box(x, y, float(b.top(*b.world(x[0], y[0]))), b.slope * (span[1] - span[0]), b.friction,
+                                 b.axis, b.yaw))  # fmt: skip
             else:
-                boxes.append(Box(x, y, b.height, 0.0, b.friction, b.axis))
+                boxes.append(Box(x, y, b.height, 0.0, b.friction, b.axis, b.yaw))
         return Terrain(self.ground, tuple(boxes), self.gaps, self.friction)
 
     # files ----------------------------------------------------------------------------------------
@@ -312,11 +412,14 @@ class Terrain:
         def mu(b):
             return {} if b.friction is None else {"friction": b.friction}
 
+        def yaw(b):
+            return {"yaw_deg": math.degrees(b.yaw)} if b.yaw else {}
+
         out = {"ground": self.ground,
-               "boxes": [{"x": list(b.x), "y": list(b.y), "height": b.height} | mu(b) for b in self.boxes
+               "boxes": [{"x": list(b.x), "y": list(b.y), "height": b.height} | yaw(b) | mu(b) for b in self.boxes
                          if not b.rise],
                "ramps": [{"x": list(b.x), "y": list(b.y), "z": [b.height, b.height + b.rise]}
-                         | ({"along": "y"} if b.axis else {}) | mu(b) for b in self.boxes if b.rise],
+                         | ({"along": "y"} if b.axis else {}) | yaw(b) | mu(b) for b in self.boxes if b.rise],
                "gaps": [{"x": list(g.x), "y": list(g.y)} for g in self.gaps]}  # fmt: skip
         return out | mu(self)
 
@@ -325,9 +428,13 @@ class Terrain:
         def mu(e):
             return None if e.get("friction") is None else float(e["friction"])
 
-        boxes = [Box(tuple(b["x"]), tuple(b["y"]), float(b["height"]), 0.0, mu(b)) for b in d.get("boxes", [])]
+        def yaw(e):
+            return math.radians(float(e.get("yaw_deg", 0.0)))
+
+        boxes = [Box(tuple(b["x"]), tuple(b["y"]), float(b["height"]), 0.0, mu(b), 0, yaw(b))
+                 for b in d.get("boxes", [])]  # fmt: skip
         boxes += [Box(tuple(r["x"]), tuple(r["y"]), float(r["z"][0]), float(r["z"][1] - r["z"][0]), mu(r),
-                      1 if r.get("along", "x") == "y" else 0) for r in d.get("ramps", [])]  # fmt: skip
+                      1 if r.get("along", "x") == "y" else 0, yaw(r)) for r in d.get("ramps", [])]  # fmt: skip
         return cls(bool(d.get("ground", True)), tuple(boxes),
                    tuple(Gap(tuple(g["x"]), tuple(g["y"])) for g in d.get("gaps", [])), mu(d))  # fmt: skip
 

@@ -11,6 +11,8 @@ def num(value, fld: str, positive: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise TaskError(fld, f"expected a number, got {value!r}")
     x = float(value)
+    if math.isnan(x) and not positive:
+        raise TaskError(fld, f"expected a number, got {value!r}")
     if math.isnan(x) or (positive and not x > 0):
         raise TaskError(fld, f"expected a positive number, got {value!r}")
     return x

@@ -232,9 +232,10 @@ def neighbour_heights(layout: Layout, footholds: dict | None, p: int, j: int) ->
 
 
 def footholds_report(task, feet) -> list[dict]:
-    """report.json ``footholds``: every stance run's foot, first phase, surface (-1 the ground), region, plane and
-    friction coefficient."""
+    """report.json ``footholds``: every stance run's foot, first phase, surface (-1 the ground), region (in the frame
+    turned by ``yaw_deg`` about ``centre`` where given), plane and friction coefficient."""
     return [{"foot": feet[j], "first_phase": p0, "surface": r.surface, "x": list(r.x), "y": list(r.y),
              "height": r.height, "slope": r.slope, "x_ref": r.x_ref, "slope_y": r.slope_y, "y_ref": r.y_ref,
              "friction": task.terrain.friction_of(r.surface, task.friction)}
+            | ({"yaw_deg": math.degrees(r.yaw), "centre": list(r.centre)} if r.yaw else {})
             for (j, p0), r in sorted(task.footholds.items())]  # fmt: skip

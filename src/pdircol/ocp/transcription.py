@@ -98,7 +98,7 @@ class Transcription:
         y = self._sketch()[0] if self._guess is None else self._guess
         y = np.clip(y, self.lb, self.ub)
         flights = any(not any(m) for m in self.layout.contacts)
-        if flights and self.cone_violation(y) > WIND_UP_FRICTION_SLACK * self.robot.mass * self.robot.gravity:
+        if flights and self.cone_violation(y) > WIND_UP_FRICTION_SLACK * self.robot.weight:
             y = np.clip(self._sketch(through_stance=True)[0], self.lb, self.ub)
         return y
 

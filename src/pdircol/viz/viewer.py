@@ -197,7 +197,8 @@ def _terrain_blocks(terrain, extent: float = 20.0) -> list:
             continue  # ramps: meshes of their own (_ramp_meshes)
         size = np.array([b.x[1] - b.x[0], b.y[1] - b.y[0], b.height])
         centre = np.array([(b.x[0] + b.x[1]) / 2, (b.y[0] + b.y[1]) / 2, b.height / 2])
-        out.append((_affine(np.diag(size), centre), TERRAIN_COLOR))
+        turn = pin.utils.rotate("z", b.yaw)
+        out.append((_affine(turn @ np.diag(size), centre), TERRAIN_COLOR))
     for g in terrain.gaps:
         x, y = np.clip(g.x, -extent, extent), np.clip(g.y, -extent, extent)
         size = np.array([x[1] - x[0], y[1] - y[0], 0.002])
@@ -239,7 +240,7 @@ def write_viewer(run_dir, fps: float = 50, max_triangles: int = 60000) -> Path:
     instances += [{"mesh": cube, "color": list(color), "group": "terrain"} for _, color in blocks]
     for b in plan.terrain.boxes:  # ramps, in world coordinates (identity placement)
         if b.rise:
-            ramp = meshes.prism(b.x, b.y, 0.0, b.height, b.height + b.rise, b.axis)
+            ramp = meshes.prism(b.x, b.y, 0.0, b.height, b.height + b.rise, b.axis, b.yaw)
             instances.append({"mesh": _add_mesh(mesh_list, *ramp),
                               "color": list(TERRAIN_COLOR), "group": "terrain"})
             blocks.append((_affine(np.eye(3), np.zeros(3)), TERRAIN_COLOR))
