@@ -474,3 +474,57 @@ def test_a_trot_onto_a_turned_platform_is_accurate_stays_on_it_and_tracks():
     assert np.all(ux >= b.x[0] + EDGE_MARGIN - 1e-3) and np.all(np.abs(P[:2, 2] - b.height) < 1e-3)
     m = track(p, progress=False, plot=False)
     assert not m["fell"] and m["base_pos_err_final_m"] < 0.02
+
+
+def _standing_feet(x=0.0, y=0.0):
+    from pdircol.model.robot import load_robot
+
+    robot = load_robot("hyq", FEET, torque_limit=120.0)
+    q = robot.q_stand.copy()
+    q[0], q[1] = x, y
+    return robot.foot_positions(q)
+
+
+def test_placement_error_of_the_rigid_final_feet():
+    """The final feet keep the standing joints: on one plane, or two feet on a ramp and two on the ground with the
+    pair across the ramp's slope (a pitched base), they fit (0); three on the ground and one on a 5 cm box, or the
+    front pair on a ramp turned against the fixed heading, do not (more than the tolerance)."""
+    from pdircol.ocp.footholds import PLACEMENT_TOLERANCE, placement_error
+
+    here = np.zeros((1, 2))
+    feet = _standing_feet()
+    assert placement_error(Terrain(), feet, here)[0] < 1e-12
+    ramp = Terrain(boxes=(Box((0.2, 2.0), (-1.0, 1.0), 0.0, 0.2),))
+    assert placement_error(ramp, feet, here)[0] < 1e-9  # front on the ramp, hind on the ground: pitched
+    step = Terrain(boxes=(Box((0.3, 1.0), (-1.0, 0.0), 0.05),))  # under the right front foot only
+    assert placement_error(step, feet, here)[0] > 5 * PLACEMENT_TOLERANCE
+    turned = Terrain(boxes=(Box((0.2, 2.2), (-1.0, 1.0), 0.0, 0.2, yaw=np.radians(-20.0)),))
+    P = feet[:, :2]
+    assert np.all(turned.boxes[0].contains(P[:2, 0], P[:2, 1])) and not np.any(turned.boxes[0].contains(P[2:, 0],
+                                                                                                       P[2:, 1]))
+    assert placement_error(turned, feet, here)[0] > PLACEMENT_TOLERANCE
+    gap = Terrain(gaps=(Gap((0.3, 0.5), (-np.inf, np.inf)),))
+    assert placement_error(gap, feet, here)[0] == np.inf
+
+
+def test_the_goal_moves_where_the_rigid_final_feet_can_stand():
+    """A trot to x >= 0.4 that would end with three feet on the ground and the right front one on a 5 deg ramp
+    turned -20 deg (or the front pair on it): the guess's goal moves on to where all four fit; with the ramp out of
+    reach of the search, a one-line error naming the goal (instead of 1000 iterations, 47 s, infeasible)."""
+    doc = {"name": "t", "robot": {"model": "hyq", "feet": FEET},
+           "phases": {"contacts": ["1111", "1001", "0110", "1001", "0110", "1111"]},
+           "goal": {"x": [0.4, float("inf")], "y": 0.0, "yaw_deg": 0.0}, "limits": {"torque": 120.0},
+           "terrain": {"ramps": [{"x": [0.8, 2.8], "y": [-0.8, 0.8], "z": [0.0, 0.175], "yaw_deg": -20}]}}  # fmt: skip
+    from pdircol.ocp.footholds import PLACEMENT_TOLERANCE, placement_error
+
+    robot, tr = build(parse_task(doc))
+    target = tr.bounds.goal_target
+    assert target[0] > 1.0 and "cannot put all final feet" in tr.bounds.notes[0]
+    level = target.copy()
+    level[3:5] = 0.0
+    assert placement_error(tr.task.terrain, robot.foot_positions(to_pinocchio(level)), np.zeros((1, 2)))[0] <= \
+        PLACEMENT_TOLERANCE  # fmt: skip
+    doc["goal"]["x"] = [0.4, 0.6]
+    with pytest.raises(TaskError, match="keep the standing pose's joints") as e:
+        build(parse_task(doc))
+    assert e.value.field == "goal"

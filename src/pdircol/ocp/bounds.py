@@ -73,8 +73,9 @@ class Bounds:
             moved = goal_on_surfaces(task.terrain, robot, target, lo[sf], hi[sf], task.contacts[-1])
             if moved[0] != target[0] or moved[1] != target[1]:
                 self.notes.append(f"the guess's goal is at x={moved[0]:.3f}, y={moved[1]:.3f} (at x={target[0]:.3f}, "
-                                  f"y={target[1]:.3f} a final foot would stand on no surface or within "
-                                  f"{EDGE_MARGIN * 100:.0f} cm of an edge)")  # fmt: skip
+                                  f"y={target[1]:.3f} a final foot would stand on no surface, within "
+                                  f"{EDGE_MARGIN * 100:.0f} cm of an edge, or where the standing pose cannot put "
+                                  "all final feet on their surfaces at once)")  # fmt: skip
             target = moved
             target = np.clip(goal_attitude(task.terrain, robot, target), lo[sf], hi[sf])
         self.goal_target = target

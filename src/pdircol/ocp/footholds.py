@@ -54,6 +54,17 @@ def start_pose(task, robot) -> np.ndarray:
     return s
 
 
+def surface_plane(terrain: Terrain, x: float, y: float) -> tuple[float, float, float] | None:
+    """``(offset, slope_x, slope_y)`` of the surface's plane ``z = offset + slope_x x + slope_y y`` at ``(x, y)``
+    (rounded, so that equal planes compare equal), None where there is no surface."""
+    i = terrain.surface(float(x), float(y))
+    if i is None:
+        return None
+    sx, sy = terrain.surface_gradient(i)
+    h = terrain.surface_height(i, float(x), float(y))
+    return round(h - sx * float(x) - sy * float(y), 12), round(sx, 12), round(sy, 12)
+
+
 def plane_under(terrain: Terrain, robot, s: np.ndarray) -> tuple[float, float, float] | str:
     """``(offset, slope_x, slope_y)`` of the one plane ``z = offset + slope_x x + slope_y y`` under all feet of the
     level standing pose ``s`` (its feet on a surface: the ground, a box's top or one ramp), else why there is
@@ -61,16 +72,54 @@ def plane_under(terrain: Terrain, robot, s: np.ndarray) -> tuple[float, float, f
     P = robot.foot_positions(to_pinocchio(s))
     planes = set()
     for name, (x, y) in zip(robot.feet, P[:, :2], strict=True):
-        i = terrain.surface(float(x), float(y))
-        if i is None:
+        plane = surface_plane(terrain, x, y)
+        if plane is None:
             return f"{name} (x={x:.2f}, y={y:.2f}) has no surface under it (a gap, or no ground there)"
-        sx, sy = terrain.surface_gradient(i)
-        h = terrain.surface_height(i, float(x), float(y))
-        planes.add((round(h - sx * float(x) - sy * float(y), 12), round(sx, 12), round(sy, 12)))
+        planes.add(plane)
     if len(planes) > 1:
         return ("its feet are on surfaces of different heights or slopes "
                 f"({', '.join(f'z = {o:g} + {a:g} x + {b:g} y' for o, a, b in sorted(planes))}), not on one")
     return planes.pop()
+
+
+PLACEMENT_TOLERANCE = 1e-3  # m: a final foot this close to its surface may stand on it (the NLP keeps a stance
+# foot between 0.1 mm below its surface, the penetration tolerance, and 1.1 mm above it, the guard's 0.5 mm and the
+# stance drift's 0.6 mm: a fit that misses by more fails)
+
+
+def placement_error(terrain: Terrain, feet: np.ndarray, origin: np.ndarray, iterations: int = 8) -> np.ndarray:
+    """How far the final feet, standing joints and so a rigid set, stay from their surfaces at best: for each of the
+    ``(N, 2)`` base positions ``origin`` the standing feet ``feet (n, 3)`` (world, the level goal pose at the
+    origin of ``origin``) are moved there and raised and tilted (z, roll, pitch about the feet's centre; x, y and
+    yaw kept) to fit the planes of the surfaces under them (Gauss-Newton, vectorized over the positions). Returns
+    ``(N,)`` the largest remaining distance of a foot from its plane (inf where a foot has no surface)."""
+    N, n = len(origin), len(feet)
+    xy = feet[None, :, :2] + origin[:, None, :]  # (N, n, 2)
+    h = terrain.height(xy[..., 0], xy[..., 1])
+    normal = terrain.surface_frame(xy[..., 0], xy[..., 1])[..., :, 2]  # (N, n, 3)
+    point = np.concatenate([xy, np.where(np.isfinite(h), h, 0.0)[..., None]], axis=-1)
+    d = np.einsum("Nni,Nni->Nn", normal, point)  # each foot's plane: normal . p = d
+    rel = feet - feet.mean(axis=0)  # about the feet's centre
+    centre = np.concatenate([origin, np.zeros((N, 1))], axis=1) + feet.mean(axis=0)
+
+    def residual(u):  # u (N, 3): dz, roll, pitch
+        cr, sr, cp, sp = np.cos(u[:, 1]), np.sin(u[:, 1]), np.cos(u[:, 2]), np.sin(u[:, 2])
+        R = np.zeros((N, 3, 3))  # R_y(pitch) R_x(roll)
+        R[:, 0, 0], R[:, 0, 1], R[:, 0, 2] = cp, sp * sr, sp * cr
+        R[:, 1, 1], R[:, 1, 2] = cr, -sr
+        R[:, 2, 0], R[:, 2, 1], R[:, 2, 2] = -sp, cp * sr, cp * cr
+        p = centre[:, None, :] + np.einsum("Nij,nj->Nni", R, rel)
+        p[..., 2] += u[:, :1]
+        return np.einsum("Nni,Nni->Nn", normal, p) - d
+
+    u = np.zeros((N, 3))
+    for _ in range(iterations):
+        r = residual(u)
+        J = np.stack([(residual(u + e) - r) / 1e-7 for e in 1e-7 * np.eye(3)], axis=-1)  # (N, n, 3)
+        JTJ = np.einsum("Nni,Nnj->Nij", J, J) + 1e-12 * np.eye(3)
+        u = u - np.linalg.solve(JTJ, np.einsum("Nni,Nn->Ni", J, r)[..., None])[..., 0]
+    err = np.abs(residual(u)).max(axis=1, initial=0.0)
+    return np.where(np.all(np.isfinite(h), axis=1), err, np.inf)
 
 
 def onto_plane(terrain: Terrain, robot, s: np.ndarray, offset: float, slope: float, slope_y: float = 0.0):
@@ -121,15 +170,25 @@ GOAL_SEARCH_STEP = 0.005  # m
 def goal_on_surfaces(terrain: Terrain, robot, target: np.ndarray, lo: np.ndarray, hi: np.ndarray,
                      stance) -> np.ndarray:  # fmt: skip
     """The goal pose ``target`` moved, within the goal's x, y bounds ``lo[:2], hi[:2]``, to the nearest position
-    (5 mm grid, up to 1 m away) at which every final stance foot (``stance`` mask) is in a foothold region.
+    (5 mm grid, up to 1 m away) at which every final stance foot (``stance`` mask) is in a foothold region and all
+    can stand on their surfaces at once (:func:`placement_error` within :data:`PLACEMENT_TOLERANCE`).
 
     The final joints are the standing ones, so the final feet move rigidly with the base: a final foothold moved
-    off its nominal place (into a gap's or box's edge margin) would leave no base position in the goal, and IPOPT
-    would spend its iteration limit finding the problem infeasible. A :class:`TaskError` if there is none."""
+    off its nominal place (into a gap's or box's edge margin), or feet on planes a rigid standing pose cannot touch
+    together (three on the ground and one on a ramp; with the yaw fixed, the front feet on a turned ramp and the
+    hind ones on the ground) would leave no base position in the goal, and IPOPT would spend its iteration limit
+    finding the problem infeasible. A :class:`TaskError` if no position has every foot in a region, or if the
+    goal's yaw is fixed and none lets them stand (with a free yaw the nearest position with the feet in their
+    regions is kept: another heading may fit)."""
     level = target.copy()
     level[3:5] = 0.0
-    P = robot.foot_positions(to_pinocchio(level))[np.asarray(stance, dtype=bool), :2]
-    if not len(P) or np.all(terrain.in_foothold_region(P[:, 0], P[:, 1])):
+    feet = robot.foot_positions(to_pinocchio(level))[np.asarray(stance, dtype=bool)]
+    P = feet[:, :2]
+    if not len(P):
+        return target
+    base = np.array([[0.0, 0.0]])
+    if np.all(terrain.in_foothold_region(P[:, 0], P[:, 1])) and placement_error(terrain, feet, base)[0] <= \
+            PLACEMENT_TOLERANCE:  # fmt: skip
         return target
     n = round(GOAL_SEARCH_RADIUS / GOAL_SEARCH_STEP)
     r = GOAL_SEARCH_STEP * np.arange(-n, n + 1)  # with an exact 0 (an equality goal)
@@ -140,14 +199,25 @@ def goal_on_surfaces(terrain: Terrain, robot, target: np.ndarray, lo: np.ndarray
     ok = np.ones(dx.shape, dtype=bool)
     for x, y in P:
         ok &= terrain.in_foothold_region(x + dx, y + dy)
+    names = [robot.feet[j] for j, m in enumerate(stance) if m]
     if not np.any(ok):
-        names = [robot.feet[j] for j, m in enumerate(stance) if m]
         j = int(np.argmin(terrain.in_foothold_region(P[:, 0], P[:, 1])))
         raise TaskError("goal", f"no surface under {names[j]} at the goal (x={P[j, 0]:.2f}, y={P[j, 1]:.2f}), nor "
                         f"with the base anywhere within {GOAL_SEARCH_RADIUS:g} m in the goal's x, y (a final foot "
                         f"needs a surface at least {EDGE_MARGIN * 100:.0f} cm from its edges); move the goal or the "
                         "terrain")  # fmt: skip
-    i = np.flatnonzero(ok)[np.argmin(dx[ok] ** 2 + dy[ok] ** 2)]
+    cand = np.flatnonzero(ok)
+    cand = cand[np.argsort(dx[cand] ** 2 + dy[cand] ** 2, kind="stable")]  # nearest first
+    fits = placement_error(terrain, feet, np.stack([dx[cand], dy[cand]], axis=1)) <= PLACEMENT_TOLERANCE
+    if np.any(fits):
+        i = cand[np.argmax(fits)]
+    elif lo[5] == hi[5]:
+        raise TaskError("goal", f"the final feet ({', '.join(names)}) keep the standing pose's joints, so they "
+                        "stand only where one tilt of the base puts them all on their surfaces; no base position "
+                        f"within {GOAL_SEARCH_RADIUS:g} m in the goal's x, y at its yaw does (e.g. one foot on a "
+                        "ramp, the others on the ground); move the goal, free its yaw, or move the terrain")
+    else:
+        i = cand[0]
     out = target.copy()
     out[0] += dx[i]
     out[1] += dy[i]
