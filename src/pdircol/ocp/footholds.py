@@ -93,7 +93,7 @@ def placement_error(terrain: Terrain, feet: np.ndarray, origin: np.ndarray, iter
     origin of ``origin``) are moved there and raised and tilted (z, roll, pitch about the feet's centre; x, y and
     yaw kept) to fit the planes of the surfaces under them (Gauss-Newton, vectorized over the positions). Returns
     ``(N,)`` the largest remaining distance of a foot from its plane (inf where a foot has no surface)."""
-    N, n = len(origin), len(feet)
+    N = len(origin)
     xy = feet[None, :, :2] + origin[:, None, :]  # (N, n, 2)
     h = terrain.height(xy[..., 0], xy[..., 1])
     normal = terrain.surface_frame(xy[..., 0], xy[..., 1])[..., :, 2]  # (N, n, 3)
