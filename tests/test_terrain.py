@@ -528,3 +528,22 @@ def test_the_goal_moves_where_the_rigid_final_feet_can_stand():
     with pytest.raises(TaskError, match="keep the standing pose's joints") as e:
         build(parse_task(doc))
     assert e.value.field == "goal"
+
+
+def test_the_viewer_draws_a_turned_box_and_ramp_where_they_are():
+    """The viewer's unit cube placed for a turned box has its top corners at the box's corners; a turned ramp's
+    prism its vertices at the ramp's corners and heights."""
+    from pdircol.model import meshes
+    from pdircol.viz.viewer import _terrain_blocks
+
+    t = parse_task(_doc(boxes=[{"x": [1.5, 2.0], "y": [-0.3, 0.3], "height": 0.1, "yaw_deg": 35.0}],
+                        ramps=[{"x": [2.5, 3.5], "y": [-0.5, 0.5], "z": [0.0, 0.2], "yaw_deg": -20.0}])).terrain
+    box, ramp = t.boxes
+    (placement, _), = _terrain_blocks(t)
+    R, p = placement[:9].reshape(3, 3).T, placement[9:]
+    unit = np.array([[-0.5, -0.5, 0.5], [0.5, -0.5, 0.5], [0.5, 0.5, 0.5], [-0.5, 0.5, 0.5]])  # the cube's top
+    np.testing.assert_allclose((unit @ R.T + p)[:, :2], box.corners(), atol=1e-12)
+    np.testing.assert_allclose((unit @ R.T + p)[:, 2], box.height, atol=1e-12)
+    v, _ = meshes.prism(ramp.x, ramp.y, 0.0, ramp.height, ramp.height + ramp.rise, ramp.axis, ramp.yaw)
+    np.testing.assert_allclose(v[4:, :2], ramp.corners(), atol=1e-12)
+    np.testing.assert_allclose(v[4:, 2], ramp.top(v[4:, 0], v[4:, 1]), atol=1e-12)
