@@ -217,3 +217,37 @@ def test_standing(sim, hyq):
     print(f"standing: max base drift {drift * 1e3:.3f} mm, final |v| {np.linalg.norm(v):.2e}, ncon {d.ncon}")
     assert drift < 5e-3
     assert d.ncon == 4
+
+
+def test_the_legs_are_measured_against_the_terrain_not_collided(hyq, cache):
+    """The non-foot collision primitives (HyQ's lower-leg cylinders) are geoms without contact or mass; the run's
+    body-terrain clearance is their distance to the terrain: clear of the ground when standing, negative for a box
+    through the shin (which the simulation, like the plan, does not collide)."""
+    from pdircol.model.terrain import Box, Terrain
+    from pdircol.sim.simulation import _BodyClearance
+
+    sim = build_sim_model(hyq, cache_dir=cache, visuals=False)
+    m = sim.model
+    names = sorted(m.geom(g).name for g in sim.body_geoms)
+    assert names == [f"body/{leg}_lowerleg_0" for leg in ("lf", "lh", "rf", "rh")]
+    assert all(m.geom_contype[g] == 0 and m.geom_conaffinity[g] == 0 for g in sim.body_geoms)
+    d = mujoco.MjData(m)
+    sim.set_state(d, hyq.q_stand, np.zeros(hyq.nv))
+    mujoco.mj_forward(m, d)
+    c = _BodyClearance(sim)
+    c.update(d, 0.0)
+    assert 0.004 < c.metrics()["body_terrain_clearance_min_m"] < 0.02  # the shins' ends, just above the ground
+    pin.framesForwardKinematics(hyq.model, hyq.data, hyq.q_stand)
+    knee = hyq.data.oMi[hyq.model.getJointId("lf_kfe_joint")].translation
+    foot = hyq.data.oMf[hyq.model.getFrameId("lf_foot")].translation
+    mid = (knee + foot) / 2  # a thin 12 cm box through the middle of the left front shin
+    box = Box((mid[0] - 0.01, mid[0] + 0.01), (mid[1] - 0.01, mid[1] + 0.01), float(mid[2]) + 0.02)
+    sim = build_sim_model(hyq, cache_dir=cache, visuals=False, terrain=Terrain(boxes=(box,)))
+    d = mujoco.MjData(sim.model)
+    sim.set_state(d, hyq.q_stand, np.zeros(hyq.nv))
+    mujoco.mj_forward(sim.model, d)
+    c = _BodyClearance(sim)
+    c.update(d, 0.25)
+    out = c.metrics()
+    assert out["body_terrain_clearance_min_m"] < -0.005
+    assert out["body_terrain_closest"] == {"geom": "lf_lowerleg_0", "t": 0.25}

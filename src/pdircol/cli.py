@@ -292,6 +292,11 @@ def _cmd_track(args) -> int:
         f"{m['base_rot_err_max_deg']:.1f} deg), foot slip {m['foot_slip_max_m'] * 1000:.1f} mm, "
         f"max |tau| {m['tau_abs_max']:.0f} Nm, real-time factor {m['realtime_factor']:.1f} -> {args.dir}/track.json"
     )
+    closest = m.get("body_terrain_closest")
+    if closest is not None and m["body_terrain_clearance_min_m"] < 0:
+        print(f"pdircol: note: {closest['geom']} passed {-100 * m['body_terrain_clearance_min_m']:.1f} cm into the "
+              f"terrain at t = {closest['t']:.2f} s (only the feet collide in the simulation, as in the plan)",
+              file=sys.stderr)  # fmt: skip
     return 1 if m["fell"] or off else 0
 
 

@@ -29,7 +29,7 @@ linear velocity is in the world frame, its angular velocity in the body frame. H
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
@@ -39,7 +39,7 @@ from ..model import meshes
 from ..model.coordinates import base_rotation
 from ..model.robot import Robot
 from ..model.terrain import FLAT, Terrain
-from .spec import build_spec
+from .spec import BODY_GEOM_PREFIX, build_spec
 
 # The simulated feet/floor friction coefficient (a property of the simulated world, not the planner's cone mu): a
 # rubber foot on a floor. `pdircol track --friction` changes it. A terrain surface with a friction of its own in the
@@ -62,6 +62,8 @@ class SimModel:
     foot_radius: np.ndarray | None = None  # (nfeet,) radius of each foot sphere
     root_qpos_adr: int = 0
     root_dof_adr: int = 0
+    body_geoms: list[int] = field(default_factory=list)  # the robot's non-foot primitives (measured, not colliding)
+    terrain_geoms: list[int] = field(default_factory=list)  # the floor (or its tiles), boxes and ramps
 
     # state conversion ----------------------------------------------------------------------------------
     def to_mujoco(self, q, v) -> tuple[np.ndarray, np.ndarray]:
@@ -183,4 +185,7 @@ def build_sim_model(
         foot_radius=np.array([r for _, _, r in spheres]),
         root_qpos_adr=int(mj_model.jnt_qposadr[root]),
         root_dof_adr=int(mj_model.jnt_dofadr[root]),
+        body_geoms=[g for g in range(mj_model.ngeom) if (mj_model.geom(g).name or "").startswith(BODY_GEOM_PREFIX)],
+        terrain_geoms=[g for g in range(mj_model.ngeom) if mj_model.geom_bodyid[g] == 0
+                       and (mj_model.geom(g).name or "").startswith(("floor", "terrain_"))],
     )

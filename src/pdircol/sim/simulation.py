@@ -24,6 +24,7 @@ from ..model.coordinates import base_rotation
 from ..model.robot import Robot
 from ..model.terrain import FLAT, Terrain
 from .mujoco_model import SIM_FRICTION, build_sim_model
+from .spec import BODY_GEOM_PREFIX
 
 AXES = {"x": 0, "y": 1, "z": 2}
 
@@ -133,6 +134,34 @@ class _SlideMeter:
                 self.slide[j] = 0.0
 
 
+class _BodyClearance:
+    """The smallest distance between the robot's collision primitives other than its feet (legs, trunk) and the
+    terrain's geoms over a run (negative: into the terrain). The simulation, like the plan, has point feet and no
+    other contacts; this says where a leg would have struck a box's edge or the ground."""
+
+    RANGE = 0.05  # m: distances beyond are not resolved
+
+    def __init__(self, sim):
+        self.sim = sim
+        self.pairs = [(g, h) for g in sim.body_geoms for h in sim.terrain_geoms]
+        self.fromto = np.zeros(6)
+        self.best = (self.RANGE, None, None)  # (distance, geom name, t)
+
+    def update(self, data, t: float) -> None:
+        m = self.sim.model
+        for g, h in self.pairs:
+            dist = mujoco.mj_geomDistance(m, data, g, h, self.RANGE, self.fromto)
+            if dist < self.best[0]:
+                self.best = (float(dist), m.geom(g).name.removeprefix(BODY_GEOM_PREFIX), t)
+
+    def metrics(self) -> dict:
+        """``body_terrain_clearance_min_m`` (capped at :attr:`RANGE`), and where and when (None if never within
+        it)."""
+        d, name, t = self.best
+        return {"body_terrain_clearance_min_m": d, "body_terrain_closest": None if name is None else
+                {"geom": name, "t": float(t)}}  # fmt: skip
+
+
 def simulate(robot: Robot, ref: PlanReference, opts: TrackOptions, progress: bool = True, terrain: Terrain = FLAT):
     """Run the plan in MuJoCo; returns ``(TrackLog, metrics dict)``. The actuators saturate at
     ``robot.tau_limit`` (the simulator model's control range, :meth:`SimModel.saturate`)."""
@@ -156,6 +185,7 @@ def simulate(robot: Robot, ref: PlanReference, opts: TrackOptions, progress: boo
     rows = {k: [] for k in ("t", "q", "v", "q_ref", "tau_ff", "tau_fb", "tau_pd", "tau", "feet", "pc", "sc",
                             "slide")}  # fmt: skip
     meter = _SlideMeter(sim, 1.0 / PD_RATE_HZ)
+    clearance = _BodyClearance(sim)
     u = phi = np.zeros(robot.nu)
     z_stand = robot.q_stand[2]
     fell = False
@@ -194,6 +224,7 @@ def simulate(robot: Robot, ref: PlanReference, opts: TrackOptions, progress: boo
             rows["feet"].append(robot.foot_positions(q))
             rows["pc"].append(contact)
             rows["sc"].append(meter.touching.copy())
+            clearance.update(data, t)
             fell = fell or _fallen(q, terrain, z_stand)
         mujoco.mj_step(model, data)
         if not np.all(np.isfinite(data.qpos)):
@@ -214,6 +245,7 @@ def simulate(robot: Robot, ref: PlanReference, opts: TrackOptions, progress: boo
     )  # fmt: skip
     sim_time = log.t[-1] + 1.0 / CONTROL_RATE_HZ if len(log.t) else 0.0
     metrics = track_metrics(log, fell)
+    metrics.update(clearance.metrics())
     metrics["realtime_factor"] = float(sim_time / max(wall, 1e-9))
     metrics["wall_time_s"] = wall
     metrics["simulated_time_s"] = float(sim_time)

@@ -122,6 +122,36 @@ def _add_visuals(spec: mujoco.MjSpec, bodies: dict, robot: Robot, directory: str
     return len(assets)
 
 
+BODY_GEOM_PREFIX = "body/"  # the robot's other collision primitives: measured against the terrain, not colliding
+
+
+def _add_body_geoms(bodies: dict, robot: Robot, spheres) -> None:
+    """The primitives (boxes, cylinders, capsules, spheres) of ``robot.collision_model`` other than the foot spheres,
+    as geoms that neither collide nor carry mass (group 3, not drawn): the simulation keeps point feet, as the plan
+    has them, and measures how close the legs and the trunk come to the terrain (:mod:`pdircol.sim.simulation`).
+    Meshes are left out."""
+    if robot.collision_model is None:
+        return
+    feet = {(jid, tuple(np.round(pl.translation, 9))) for jid, pl, _ in spheres}
+    kw = dict(contype=0, conaffinity=0, group=3, mass=0.0, density=0.0, rgba=np.array([0.0, 0.0, 0.0, 0.0]))
+    for obj in robot.collision_model.geometryObjects:
+        body, g = bodies.get(obj.parentJoint), obj.geometry
+        kind = type(g).__name__
+        if body is None or (kind == "Sphere" and (obj.parentJoint, tuple(np.round(obj.placement.translation, 9)))
+                            in feet):  # fmt: skip
+            continue
+        pos, quat = _se3_pos_quat(obj.placement)
+        name = dict(name=f"{BODY_GEOM_PREFIX}{obj.name}", pos=pos, quat=quat, **kw)
+        if kind == "Sphere":
+            body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[g.radius, 0, 0], **name)
+        elif kind == "Box":
+            body.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=np.asarray(g.halfSide, dtype=float), **name)
+        elif kind == "Cylinder":
+            body.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[g.radius, g.halfLength, 0], **name)
+        elif kind == "Capsule":
+            body.add_geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[g.radius, g.halfLength, 0], **name)
+
+
 def build_spec(robot, friction, timestep, mass_scale, solref, directory, visuals: bool, terrain: Terrain = FLAT):
     if robot.urdf_path is None or not os.path.isfile(robot.urdf_path):
         raise ValueError(f"robot '{robot.name}' has no URDF file; cannot build a MuJoCo model")
@@ -153,6 +183,7 @@ def build_spec(robot, friction, timestep, mass_scale, solref, directory, visuals
         bodies[jid].add_geom(name=f"{name}_contact", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[radius, 0, 0], pos=pos,
                              quat=quat, contype=1, conaffinity=0, group=0, rgba=np.array([0.1, 0.1, 0.1, 1.0]),
                              **contact)  # fmt: skip
+    _add_body_geoms(bodies, robot, spheres)
     # Floor: the planner's ground is z = 0 for the foot frames at q_stand. The sphere touches the ground with
     # its lowest point, so the plane is put through the lowest points of the foot spheres at q_stand, i.e.
     # z = -radius for HyQ (sphere centres = foot frames at z = 0).
