@@ -36,7 +36,8 @@ JUMPS = ["jump_forward", "jump_forward_04", "jump_forward_05", "jump_sideways", 
 BEYOND = ["pace", "bound", "pronk", "anymal_trot", "anymal_jump", "go1_trot", "go1_jump"]
 TERRAIN = ["trot_onto_platform", "trot_over_beam", "jump_over_gap", "hop_onto_box", "hop_down_from_box",
            "trot_onto_ramp", "trot_up_stairs", "walk_up_stairs", "trot_up_ramp",
-           "anymal_step", "trot_down_ramp", "trot_side_slope", "trot_onto_turned_platform"]
+           "anymal_step", "trot_down_ramp", "trot_side_slope", "trot_onto_turned_platform",
+           "trot_over_blocks"]
 ALL = ["walk", "trot", "trot_t1", "trot_t2", "trot_t3", *JUMPS, *BEYOND, *TERRAIN]
 
 
@@ -118,8 +119,13 @@ def _terrain_cell(terrain) -> str:
     def turned(b):
         return f", turned {np.degrees(b.yaw):.0f} deg" if b.yaw else ""
 
-    parts = [f"box {b.x[1] - b.x[0]:.2f} m long, {100 * b.height:.0f} cm high at x={b.x[0]:.2f}{turned(b)}"
-             for b in terrain.boxes if not b.rise]  # fmt: skip
+    level = [b for b in terrain.boxes if not b.rise]
+    if len(level) > 3:  # a height map's blocks: in one phrase
+        h, x = [b.height for b in level], [c for b in level for c in b.x]
+        parts = [f"{len(level)} blocks {100 * min(h):.0f}-{100 * max(h):.0f} cm high over x={min(x):.2f}-{max(x):.2f}"]
+    else:
+        parts = [f"box {b.x[1] - b.x[0]:.2f} m long, {100 * b.height:.0f} cm high at x={b.x[0]:.2f}{turned(b)}"
+                 for b in level]  # fmt: skip
     parts += [f"ramp of {np.degrees(np.arctan(b.slope)):.0f} deg from {'xy'[b.axis]}={b.span[0]:.2f}"
               + (" (a side slope)" if b.axis else "") + turned(b) for b in terrain.boxes if b.rise]
     parts += [f"gap {g.x[1] - g.x[0]:.2f} m at x={g.x[0]:.3f}" for g in terrain.gaps]

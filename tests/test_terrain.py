@@ -547,3 +547,67 @@ def test_the_viewer_draws_a_turned_box_and_ramp_where_they_are():
     v, _ = meshes.prism(ramp.x, ramp.y, 0.0, ramp.height, ramp.height + ramp.rise, ramp.axis, ramp.yaw)
     np.testing.assert_allclose(v[4:, :2], ramp.corners(), atol=1e-12)
     np.testing.assert_allclose(v[4:, 2], ramp.top(v[4:, 0], v[4:, 1]), atol=1e-12)
+
+
+def _height_map(tmp_path, name="map.npz", **arrays):
+    np.savez(tmp_path / name, **arrays)
+    return tmp_path / name
+
+
+def _map_task(tmp_path, file="map.npz"):
+    path = tmp_path / "t.toml"
+    path.write_text('name = "t"\n[robot]\nmodel = "hyq"\nfeet = ["lf_foot", "rf_foot", "lh_foot", "rh_foot"]\n'
+                    '[phases]\ncontacts = ["1111", "1001", "0110", "1111"]\n[goal]\nx = [0.3, inf]\n'
+                    f'[limits]\ntorque = 120.0\n[terrain]\nheight_map = "{file}"\n')  # fmt: skip
+    return load_task(path)
+
+
+def test_a_height_map_is_blocks_with_equal_neighbours_merged_and_holes_as_gaps(tmp_path):
+    """A grid of cells (x, y edges; z heights, 0 the ground, NaN a hole), its path relative to the task file: each
+    cell a block at its height, equal neighbours one box, holes gaps; heights and surfaces are the cells'; the
+    resolved terrain (what trajectory.npz keeps) has the boxes, not the file."""
+    x, y = np.array([0.5, 0.8, 1.1, 1.4]), np.array([-0.6, 0.0, 0.6])
+    z = np.array([[0.05, 0.05], [0.1, 0.0], [np.nan, 0.1]])
+    _height_map(tmp_path, x=x, y=y, z=z)
+    t = _map_task(tmp_path).terrain
+    assert [(b.x, b.y, b.height) for b in t.boxes] == [((0.5, 0.8), (-0.6, 0.6), 0.05), ((0.8, 1.1), (-0.6, 0.0), 0.1),
+                                                       ((1.1, 1.4), (0.0, 0.6), 0.1)]  # fmt: skip
+    assert [(g.x, g.y) for g in t.gaps] == [((1.1, 1.4), (-0.6, 0.0))]
+    cx, cy = np.meshgrid((x[:-1] + x[1:]) / 2, (y[:-1] + y[1:]) / 2, indexing="ij")
+    np.testing.assert_array_equal(t.height(cx, cy), np.where(np.isnan(z), -np.inf, z))
+    assert t.height(2.0, 0.0) == 0.0 and Terrain.from_dict(t.as_dict()) == t and "height_map" not in t.as_dict()
+
+
+@pytest.mark.parametrize("arrays, message", [
+    (None, "no height map at"),
+    ({"x": [0.0, 1.0], "y": [0.0, 1.0]}, "has no z"),
+    ({"x": [0.0, 1.0], "y": [0.0, 1.0], "z": [[0.1, 0.2]]}, "must be (1, 1)"),
+    ({"x": [0.0, 1.0, 0.5], "y": [0.0, 1.0], "z": [[0.1], [0.2]]}, "finite and increasing"),
+    ({"x": [0.0, 1.0], "y": [0.0, 1.0], "z": [[-0.1]]}, "must be >= 0"),
+    ({"x": np.arange(22.0), "y": np.arange(22.0), "z": np.arange(441.0).reshape(21, 21) / 1e3}, "at most 400"),
+    ("corrupt", "not a readable npz"),
+])  # fmt: skip
+def test_bad_height_maps_name_the_field(tmp_path, arrays, message):
+    if arrays == "corrupt":
+        (tmp_path / "map.npz").write_bytes(b"PK\x03\x04 not a zip")
+    elif arrays is not None:
+        _height_map(tmp_path, **{k: np.asarray(v, dtype=float) for k, v in arrays.items()})
+    with pytest.raises(TaskError, match=re.escape(message)) as e:
+        _map_task(tmp_path)
+    assert e.value.field == "terrain.height_map"
+
+
+def test_the_trot_over_blocks_from_a_height_map_is_accurate_on_its_cells_and_tracks():
+    """tasks/trot_over_blocks: the front feet land on cells of 3, 5 and 6 cm (tasks/maps/blocks.npz), each on its
+    cell's height, and the plan tracks on the same blocks in MuJoCo."""
+    from pdircol.planner import plan
+    from pdircol.tracking import track
+
+    p = plan(load_task(ROOT / "tasks" / "trot_over_blocks.toml"), progress=False)
+    assert p.ok
+    c = p.report["checks"]
+    assert c["foot_on_surface_error_max_m"] <= 1e-3 and c["penetration_max_dense"] <= 2e-4
+    heights = {round(r.height, 3) for r in p.task.footholds.values() if r.surface >= 0}
+    assert len(heights) >= 2  # on blocks of different heights
+    m = track(p, progress=False, plot=False)
+    assert not m["fell"] and m["base_pos_err_final_m"] < 0.02

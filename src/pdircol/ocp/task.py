@@ -149,7 +149,7 @@ def parse_task(doc: dict, path: str | None = None) -> Task:
         name=name, robot=model, feet=list(feet), contacts=masks, knots=knots, goal=goal, equilibrium=equilibrium,
         standing=standing, cost=_parse_cost(table(doc, "cost")), solver=_parse_solver(table(doc, "solver")),
         guess=_parse_guess(table(doc, "guess"), path), path=path, uniform_dt=uniform,
-        terrain=parse_terrain(table(doc, "terrain")), start=_parse_start(table(doc, "start")),
+        terrain=parse_terrain(table(doc, "terrain"), path), start=_parse_start(table(doc, "start")),
         accuracy=_accuracy(table(doc, "accuracy")), **kw,
     )  # fmt: skip
     if all(getattr(task, k) is not None for k in ("knots", "phase_duration", "flight_duration", "liftoff_force")):

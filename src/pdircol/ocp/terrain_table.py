@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import math
+import zipfile
+from pathlib import Path
+
+import numpy as np
 
 from ..errors import TaskError
 from ..model.terrain import FLAT, Box, Gap, Terrain
@@ -49,15 +53,73 @@ def _overlap(a: Box, b: Box) -> bool:
     return True
 
 
-def parse_terrain(table: dict) -> Terrain:
+MAX_HEIGHT_MAP_BLOCKS = 400  # blocks (after merging equal neighbours): every terrain query loops over them
+
+
+def _merged(mask: np.ndarray, value: np.ndarray) -> list[tuple[int, int, int, int]]:
+    """Rectangles ``(i0, i1, j0, j1)`` (cells ``i0 <= i < i1``, ``j0 <= j < j1``) covering the cells of ``mask``,
+    each of one ``value``: greedy, runs along y first, then grown along x."""
+    todo = mask.copy()
+    out = []
+    nx, ny = mask.shape
+    for i in range(nx):
+        for j in range(ny):
+            if not todo[i, j]:
+                continue
+            j1 = j + 1
+            while j1 < ny and todo[i, j1] and value[i, j1] == value[i, j]:
+                j1 += 1
+            i1 = i + 1
+            while i1 < nx and np.all(todo[i1, j:j1]) and np.all(value[i1, j:j1] == value[i, j]):
+                i1 += 1
+            todo[i:i1, j:j1] = False
+            out.append((i, i1, j, j1))
+    return out
+
+
+def height_map_blocks(file: str, f: str = "terrain.height_map") -> tuple[list[Box], list[Gap]]:
+    """A grid of cells from an npz file: ``x`` (nx + 1) and ``y`` (ny + 1) cell edges (m, increasing) and ``z``
+    (nx, ny) the height of each cell's top (m; 0: the ground, NaN: a hole). Each cell is a block at its height
+    (piecewise constant terrain: steps, stepping stones, rubble), equal neighbours merged into one box; holes become
+    gaps."""
+    try:
+        with np.load(file, allow_pickle=False) as data:
+            arrays = {k: np.asarray(data[k], dtype=float) for k in ("x", "y", "z") if k in data}
+    except FileNotFoundError:
+        raise TaskError(f, f"no height map at '{file}' (a path relative to the task file)") from None
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise TaskError(f, f"'{file}' is not a readable npz file ({str(exc).splitlines()[0][:80]})") from None
+    missing = [k for k in ("x", "y", "z") if k not in arrays]
+    if missing:
+        raise TaskError(f, f"'{file}' has no {', '.join(missing)}: give x (nx+1 cell edges), y (ny+1) and z (nx, ny)")
+    x, y, z = arrays["x"], arrays["y"], arrays["z"]
+    if x.ndim != 1 or y.ndim != 1 or z.shape != (len(x) - 1, len(y) - 1) or z.size == 0:
+        raise TaskError(f, f"z has shape {z.shape}; with {len(x)} x and {len(y)} y edges it must be "
+                        f"({len(x) - 1}, {len(y) - 1})")  # fmt: skip
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y)) and np.all(np.diff(x) > 0) and np.all(np.diff(y) > 0)):
+        raise TaskError(f, "the cell edges x and y must be finite and increasing")
+    if np.any(np.isinf(z)) or np.any(z[np.isfinite(z)] < 0):
+        raise TaskError(f, "heights z must be >= 0 (m; NaN for a hole)")
+    boxes = [Box((float(x[a]), float(x[b])), (float(y[c]), float(y[d])), float(z[a, c]))
+             for a, b, c, d in _merged(np.isfinite(z) & (np.nan_to_num(z) > 0), z)]  # fmt: skip
+    gaps = [Gap((float(x[a]), float(x[b])), (float(y[c]), float(y[d])))
+            for a, b, c, d in _merged(np.isnan(z), np.zeros(z.shape))]  # fmt: skip
+    if len(boxes) > MAX_HEIGHT_MAP_BLOCKS:
+        raise TaskError(f, f"{len(boxes)} blocks after merging equal neighbours; at most {MAX_HEIGHT_MAP_BLOCKS} "
+                        "(a coarser grid, or fewer distinct heights)")  # fmt: skip
+    return boxes, gaps
+
+
+def parse_terrain(table: dict, path: str | None = None) -> Terrain:
     """``[terrain]``: ``ground`` (bool), ``boxes`` (``x``, ``y``, ``height``), ``ramps`` (``x``, ``y``, ``z``: the
     top's height at both ends of ``along``, ``"x"`` (default) or ``"y"``), ``gaps`` (``x``, ``y``) and
     ``friction``, for the whole terrain and per box or ramp (the task's ``limits.friction`` where none is given).
     Boxes and ramps take ``yaw_deg``: turned about z through their centre (``x``, ``y`` and ``along`` are then in
-    their own frame)."""
+    their own frame). ``height_map``: an npz grid of blocks (:func:`height_map_blocks`), its path relative to the
+    task file at ``path``."""
     if not table:
         return FLAT
-    check_keys(table, ("ground", "boxes", "ramps", "gaps", "friction"), "terrain")
+    check_keys(table, ("ground", "boxes", "ramps", "gaps", "friction", "height_map"), "terrain")
     ground = flag(table.get("ground", True), "terrain.ground")
     boxes = []
     for i, e in enumerate(_entries(table, "boxes")):
@@ -71,6 +133,16 @@ def parse_terrain(table: dict) -> Terrain:
         boxes.append(Box(bounds(e.get("x"), f"{f}.x", True), bounds(e.get("y"), f"{f}.y", True), height, 0.0,
                          _friction(e, f), 0, _yaw(e, f)))  # fmt: skip
     names = [f"boxes[{i}]" for i in range(len(boxes))]
+    map_gaps = []
+    if "height_map" in table:
+        file = table["height_map"]
+        if not isinstance(file, str) or not file:
+            raise TaskError("terrain.height_map", 'give the path of an npz grid, e.g. height_map = "stones.npz"')
+        if path and not Path(file).is_absolute():
+            file = str(Path(path).parent / file)
+        cells, map_gaps = height_map_blocks(file)
+        boxes += cells
+        names += [f"height_map block {i}" for i in range(len(cells))]
     for i, e in enumerate(_entries(table, "ramps")):
         f = f"terrain.ramps[{i}]"
         check_keys(e, ("x", "y", "z", "along", "yaw_deg", "friction"), f)
@@ -100,4 +172,4 @@ def parse_terrain(table: dict) -> Terrain:
         f = f"terrain.gaps[{i}]"
         check_keys(e, ("x", "y"), f)
         gaps.append(Gap(bounds(e.get("x"), f"{f}.x", False), bounds(e.get("y", [-INF, INF]), f"{f}.y", False)))
-    return Terrain(ground, tuple(boxes), tuple(gaps), _friction(table, "terrain"))
+    return Terrain(ground, tuple(boxes), tuple(gaps + map_gaps), _friction(table, "terrain"))
