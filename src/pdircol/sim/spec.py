@@ -73,6 +73,22 @@ def _se3_pos_quat(M: pin.SE3) -> tuple[np.ndarray, np.ndarray]:
     return np.array(M.translation, dtype=float), np.array([w, x, y, z])
 
 
+def _add_primitive(body, g, **kw) -> bool:
+    """A MuJoCo geom for the coal shape ``g`` if it is a sphere, box, cylinder or capsule (False for a mesh)."""
+    kind = type(g).__name__
+    if kind == "Sphere":
+        body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[g.radius, 0, 0], **kw)
+    elif kind == "Box":
+        body.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=np.asarray(g.halfSide, dtype=float), **kw)
+    elif kind == "Cylinder":
+        body.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[g.radius, g.halfLength, 0], **kw)
+    elif kind == "Capsule":
+        body.add_geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[g.radius, g.halfLength, 0], **kw)
+    else:
+        return False
+    return True
+
+
 def _add_visuals(spec: mujoco.MjSpec, bodies: dict, robot: Robot, directory: str) -> int:
     """Non-colliding visual geoms (group 2) from ``robot.visual_model``; returns the number of meshes."""
     assets: dict[str, str] = {}  # STL path -> mesh asset name (one asset per file)
@@ -82,7 +98,6 @@ def _add_visuals(spec: mujoco.MjSpec, bodies: dict, robot: Robot, directory: str
         if body is None:
             continue
         g = obj.geometry
-        kind = type(g).__name__
         pos, quat = _se3_pos_quat(obj.placement)
         kw = dict(
             name=f"visual/{obj.name}",
@@ -95,15 +110,7 @@ def _add_visuals(spec: mujoco.MjSpec, bodies: dict, robot: Robot, directory: str
             density=0.0,
             rgba=np.asarray(obj.meshColor, dtype=float) if obj.meshColor is not None else np.array([0.6] * 3 + [1]),
         )
-        if kind == "Sphere":
-            body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[g.radius, 0, 0], **kw)
-        elif kind == "Box":
-            body.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=np.asarray(g.halfSide, dtype=float), **kw)
-        elif kind == "Cylinder":
-            body.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[g.radius, g.halfLength, 0], **kw)
-        elif kind == "Capsule":
-            body.add_geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[g.radius, g.halfLength, 0], **kw)
-        else:
+        if not _add_primitive(body, g, **kw):
             try:
                 path = meshes.stl_file(obj, directory, _MAX_STL_FACES)
             except Exception as exc:  # any export failure only costs the visual
@@ -141,15 +148,7 @@ def _add_body_geoms(bodies: dict, robot: Robot, spheres) -> None:
                             in feet):  # fmt: skip
             continue
         pos, quat = _se3_pos_quat(obj.placement)
-        name = dict(name=f"{BODY_GEOM_PREFIX}{obj.name}", pos=pos, quat=quat, **kw)
-        if kind == "Sphere":
-            body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[g.radius, 0, 0], **name)
-        elif kind == "Box":
-            body.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=np.asarray(g.halfSide, dtype=float), **name)
-        elif kind == "Cylinder":
-            body.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[g.radius, g.halfLength, 0], **name)
-        elif kind == "Capsule":
-            body.add_geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[g.radius, g.halfLength, 0], **name)
+        _add_primitive(body, g, name=f"{BODY_GEOM_PREFIX}{obj.name}", pos=pos, quat=quat, **kw)
 
 
 def build_spec(robot, friction, timestep, mass_scale, solref, directory, visuals: bool, terrain: Terrain = FLAT):
