@@ -611,3 +611,31 @@ def test_the_trot_over_blocks_from_a_height_map_is_accurate_on_its_cells_and_tra
     assert len(heights) >= 2  # on blocks of different heights
     m = track(p, progress=False, plot=False)
     assert not m["fell"] and m["base_pos_err_final_m"] < 0.02
+
+
+def test_free_final_joints_let_the_feet_end_on_surfaces_of_different_heights():
+    """[goal] joints = "free": the final posture is any at rest. The trot whose goal (x in [0.4, 0.6]) ends with the
+    right front foot on a ramp turned -20 deg and the others on the ground, refused with the standing joints, plans
+    accurately and tracks; its final joints are not the standing ones."""
+    from pdircol.planner import plan
+    from pdircol.tracking import track
+
+    doc = {"name": "t", "robot": {"model": "hyq", "feet": FEET},
+           "phases": {"contacts": ["1111", "1001", "0110", "1001", "0110", "1111"]},
+           "goal": {"x": [0.4, 0.6], "y": 0.0, "yaw_deg": 0.0, "joints": "free"}, "limits": {"torque": 120.0},
+           "terrain": {"ramps": [{"x": [0.8, 2.8], "y": [-0.8, 0.8], "z": [0.0, 0.175], "yaw_deg": -20}]}}  # fmt: skip
+    task = parse_task(doc)
+    assert task.final_joints == "free"
+    _, tr = build(task)
+    sf = tr.layout.s_cols[-1]
+    assert np.all(tr.lb[sf[6:]] < tr.ub[sf[6:]])  # the final joints are free
+    p = plan(task, progress=False)
+    assert p.ok
+    z = p.trajectory.robot.foot_positions(p.trajectory.q[-1])[:, 2]
+    assert z[1] > 0.01 and np.all(np.abs(z[[0, 2, 3]]) < 2e-3)  # RF on the ramp, the others on the ground
+    assert np.abs(p.trajectory.q[-1, 7:] - p.trajectory.robot.q_stand[7:]).max() > 0.01
+    m = track(p, progress=False, plot=False)
+    assert not m["fell"] and m["base_pos_err_final_m"] < 0.02
+    with pytest.raises(TaskError, match="standing") as e:
+        parse_task({**doc, "goal": {**doc["goal"], "joints": "bent"}})
+    assert e.value.field == "goal.joints"

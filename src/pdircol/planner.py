@@ -280,7 +280,8 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
     checks = verify_trajectory(traj, task.friction, dense, errors)
     accurate = bool(interval_ratios(task, traj, errors).max(initial=0.0) <= 1.0)
     extra = {"robot": task.robot, "warm_start": None if isinstance(start, Plan) or start is None else str(start),
-             "friction": task.friction, "refinement": rounds, "accuracy": task.accuracy.as_dict(),
+             "friction": task.friction, "final_joints": task.final_joints, "refinement": rounds,
+             "accuracy": task.accuracy.as_dict(),
              "limits_used": limits_used(task, robot),
              "assumptions": list(robot.assumptions) + tr.bounds.notes}  # fmt: skip
     if not task.terrain.flat:

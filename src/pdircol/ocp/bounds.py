@@ -58,7 +58,8 @@ class Bounds:
         lo[vf[6:]] = hi[vf[6:]] = 0.0
         if not stance_fixes_base(robot, task.contacts[-1]):
             lo[vf[:6]] = hi[vf[:6]] = 0.0
-        lo[sf[6:]] = hi[sf[6:]] = s_stand[6:]
+        if task.final_joints == "standing":  # section IV.D.5 (else: any posture within the joint limits)
+            lo[sf[6:]] = hi[sf[6:]] = s_stand[6:]
         for i, key in enumerate(GOAL_KEYS):
             if key in task.goal:
                 a, b = task.goal[key]
@@ -70,7 +71,8 @@ class Bounds:
         target = np.clip(s_stand, lo[sf], hi[sf])
         self.notes: list[str] = []  # what the goal's guess assumed, one line each
         if not task.terrain.flat:
-            moved = goal_on_surfaces(task.terrain, robot, target, lo[sf], hi[sf], task.contacts[-1])
+            moved = goal_on_surfaces(task.terrain, robot, target, lo[sf], hi[sf], task.contacts[-1],
+                                     rigid=task.final_joints == "standing")  # fmt: skip
             if moved[0] != target[0] or moved[1] != target[1]:
                 self.notes.append(f"the guess's goal is at x={moved[0]:.3f}, y={moved[1]:.3f} (at x={target[0]:.3f}, "
                                   f"y={target[1]:.3f} a final foot would stand on no surface, within "

@@ -168,7 +168,7 @@ GOAL_SEARCH_STEP = 0.005  # m
 
 
 def goal_on_surfaces(terrain: Terrain, robot, target: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                     stance) -> np.ndarray:  # fmt: skip
+                     stance, rigid: bool = True) -> np.ndarray:  # fmt: skip
     """The goal pose ``target`` moved, within the goal's x, y bounds ``lo[:2], hi[:2]``, to the nearest position
     (5 mm grid, up to 1 m away) at which every final stance foot (``stance`` mask) is in a foothold region and all
     can stand on their surfaces at once (:func:`placement_error` within :data:`PLACEMENT_TOLERANCE`).
@@ -179,7 +179,8 @@ def goal_on_surfaces(terrain: Terrain, robot, target: np.ndarray, lo: np.ndarray
     hind ones on the ground) would leave no base position in the goal, and IPOPT would spend its iteration limit
     finding the problem infeasible. A :class:`TaskError` if no position has every foot in a region, or if the
     goal's yaw is fixed and none lets them stand (with a free yaw the nearest position with the feet in their
-    regions is kept: another heading may fit)."""
+    regions is kept: another heading may fit). ``rigid`` False (``[goal] joints = "free"``): the feet in their
+    regions suffice."""
     level = target.copy()
     level[3:5] = 0.0
     feet = robot.foot_positions(to_pinocchio(level))[np.asarray(stance, dtype=bool)]
@@ -187,8 +188,8 @@ def goal_on_surfaces(terrain: Terrain, robot, target: np.ndarray, lo: np.ndarray
     if not len(P):
         return target
     base = np.array([[0.0, 0.0]])
-    if np.all(terrain.in_foothold_region(P[:, 0], P[:, 1])) and placement_error(terrain, feet, base)[0] <= \
-            PLACEMENT_TOLERANCE:  # fmt: skip
+    if np.all(terrain.in_foothold_region(P[:, 0], P[:, 1])) and (not rigid or placement_error(terrain, feet, base)[0]
+                                                                 <= PLACEMENT_TOLERANCE):  # fmt: skip
         return target
     n = round(GOAL_SEARCH_RADIUS / GOAL_SEARCH_STEP)
     r = GOAL_SEARCH_STEP * np.arange(-n, n + 1)  # with an exact 0 (an equality goal)
@@ -208,7 +209,10 @@ def goal_on_surfaces(terrain: Terrain, robot, target: np.ndarray, lo: np.ndarray
                         "terrain")  # fmt: skip
     cand = np.flatnonzero(ok)
     cand = cand[np.argsort(dx[cand] ** 2 + dy[cand] ** 2, kind="stable")]  # nearest first
-    fits = placement_error(terrain, feet, np.stack([dx[cand], dy[cand]], axis=1)) <= PLACEMENT_TOLERANCE
+    if not rigid:
+        fits = np.ones(cand.shape, dtype=bool)
+    else:
+        fits = placement_error(terrain, feet, np.stack([dx[cand], dy[cand]], axis=1)) <= PLACEMENT_TOLERANCE
     if np.any(fits):
         i = cand[np.argmax(fits)]
     elif lo[5] == hi[5]:

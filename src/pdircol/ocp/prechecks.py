@@ -84,7 +84,7 @@ def check_final_pose(task: Task, robot: Robot) -> None:
     feet on one level surface and the standing joints, the base ends at the standing height over it, level (sound,
     within :data:`FINAL_POSE_SLACK`). Without it IPOPT spends its iteration limit (HyQ's trot with z = 0.65: 29 s)."""
     h = _final_level(task)
-    if h is None or not ({"z", "roll_deg", "pitch_deg"} & set(task.goal)):
+    if h is None or task.final_joints != "standing" or not ({"z", "roll_deg", "pitch_deg"} & set(task.goal)):
         return
     feet = robot.foot_positions(robot.q_stand)
     rpy = np.degrees(pin.rpy.matrixToRpy(pin.Quaternion(robot.q_stand[3:7]).toRotationMatrix()))
@@ -120,7 +120,7 @@ def check_planted_feet(task: Task, robot: Robot) -> None:
             raise TaskError("goal", f"out of reach of {robot.feet[j]}: it is in stance in every phase, so it stays "
                             f"at x={feet[j, 0]:.2f}, y={feet[j, 1]:.2f} m, and the base can end at most "
                             f"{robot.reach:.2f} m from it; let it swing in a phase or move the goal")  # fmt: skip
-    if _final_level(task) is None:
+    if task.final_joints != "standing" or _final_level(task) is None:
         return
     lo, hi = task.goal.get("yaw_deg", (-math.inf, math.inf))
     if not (math.isfinite(lo) and math.isfinite(hi)) or hi - lo >= 360.0:
@@ -152,8 +152,8 @@ def check_friction_reach(task: Task, robot: Robot) -> None:
     centre of mass moves ``|dc_xy| <= mu (g T^2 / 2 + dc_z) + n eps T / M``; the base is within the start's and the
     standing pose's CoM offsets of it (the final joints are the standing ones). ``T``: the task's total-time bound, or
     the first mesh's longest duration times what refinement may add (``1.25`` per round)."""
-    if not ({"x", "y"} & set(task.goal)) or any(b.rise for b in task.terrain.boxes):
-        return
+    if not ({"x", "y"} & set(task.goal)) or any(b.rise for b in task.terrain.boxes) or task.final_joints != "standing":
+        return  # (the final base's offset from the CoM is the standing pose's only with its joints)
     mesh = Mesh.from_task(task)
     T = min(task.total_time[1], float(mesh.dt_hi.sum()) * PIECE_STEP_SLACK ** task.accuracy.max_rounds)
     mu = max([task.terrain.friction_of(-1, task.friction)]

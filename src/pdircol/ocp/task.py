@@ -36,6 +36,7 @@ class Task:
     knots: list[int] | None = None  # first mesh: knots per phase, both ends included (None: pdircol.ocp.defaults)
     goal: dict[str, tuple[float, float]] = field(default_factory=dict)
     equilibrium: bool = False  # end in static equilibrium: also zero base acceleration at the final knot
+    final_joints: str = "standing"  # [goal] joints: "standing" (the paper's IV.D.5) or "free" (at rest, any posture)
     standing: list[float] | None = None
     torque: float | list[float] | None = None
     friction: float = DEFAULT_FRICTION
@@ -141,12 +142,13 @@ def parse_task(doc: dict, path: str | None = None) -> Task:
         raise TaskError("name", f"{name!r}: use 1-100 letters, digits, '_', '-' or '.' (it names runs/<name>)")
     model, feet, standing = _parse_robot(table(doc, "robot"), path)
     masks, knots, uniform = _parse_phases(table(doc, "phases"), len(feet))
-    goal, equilibrium = _parse_goal(dict(table(doc, "goal")))
+    goal, equilibrium, final_joints = _parse_goal(dict(table(doc, "goal")))
     limits = table(doc, "limits")
     check_keys(limits, tuple(LIMITS), "limits")
     kw = {k: LIMITS[k](v, f"limits.{k}") for k, v in limits.items()}
     task = Task(
         name=name, robot=model, feet=list(feet), contacts=masks, knots=knots, goal=goal, equilibrium=equilibrium,
+        final_joints=final_joints,
         standing=standing, cost=_parse_cost(table(doc, "cost")), solver=_parse_solver(table(doc, "solver")),
         guess=_parse_guess(table(doc, "guess"), path), path=path, uniform_dt=uniform,
         terrain=parse_terrain(table(doc, "terrain"), path), start=_parse_start(table(doc, "start")),
@@ -217,16 +219,21 @@ def _parse_phases(phases: dict, nfeet: int):
 
 
 def _parse_goal(goal_t: dict):
-    """``[goal]``: base pose bounds (number = equality, ``[lo, hi]``) and ``equilibrium``."""
-    check_keys(goal_t, (*GOAL_KEYS, "equilibrium"), "goal")
+    """``[goal]``: base pose bounds (number = equality, ``[lo, hi]``), ``equilibrium`` and ``joints`` (the final
+    joints: ``"standing"``, the default and the paper's section IV.D.5, or ``"free"``: any posture at rest)."""
+    check_keys(goal_t, (*GOAL_KEYS, "equilibrium", "joints"), "goal")
     equilibrium = flag(goal_t.pop("equilibrium", False), "goal.equilibrium")
+    joints = goal_t.pop("joints", "standing")
+    if joints not in ("standing", "free"):
+        raise TaskError("goal.joints", f'"standing" (the default: the final joints of the standing pose) or "free" '
+                        f"(any final posture at rest), got {joints!r}")  # fmt: skip
     goal = {k: interval(v, f"goal.{k}") for k, v in goal_t.items()}
     for k in ("roll_deg", "pitch_deg"):
         if k in goal and max(abs(goal[k][0]), abs(goal[k][1])) >= 80 and not math.isinf(goal[k][1]):
             raise TaskError(f"goal.{k}", "must stay within +-80 deg (Euler-angle singularity)")
     if "z" in goal and goal["z"][1] <= 0:
         raise TaskError("goal.z", "the base must stay above the ground (z > 0)")
-    return goal, equilibrium
+    return goal, equilibrium, joints
 
 
 def _parse_start(start: dict) -> tuple[float, float, float]:
