@@ -586,6 +586,7 @@ def test_a_height_map_is_blocks_with_equal_neighbours_merged_and_holes_as_gaps(t
     ({"x": [0.0, 1.0], "y": [0.0, 1.0], "z": [[-0.1]]}, "must be >= 0"),
     ({"x": np.arange(22.0), "y": np.arange(22.0), "z": np.arange(441.0).reshape(21, 21) / 1e3}, "at most 400"),
     ("corrupt", "not a readable npz"),
+    ({"x": np.arange(601.0), "y": np.arange(601.0), "z": np.zeros((600, 600))}, "at most 250000"),  # from the header
 ])  # fmt: skip
 def test_bad_height_maps_name_the_field(tmp_path, arrays, message):
     if arrays == "corrupt":

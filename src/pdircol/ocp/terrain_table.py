@@ -54,6 +54,20 @@ def _overlap(a: Box, b: Box) -> bool:
 
 
 MAX_HEIGHT_MAP_BLOCKS = 400  # blocks (after merging equal neighbours): every terrain query loops over them
+MAX_HEIGHT_MAP_CELLS = 250_000  # cells of the grid, checked from the file's header before its arrays are read
+
+
+def _npz_shapes(file: str) -> dict:
+    """The shapes of the arrays of an npz file, from their headers (nothing is loaded)."""
+    shapes = {}
+    with zipfile.ZipFile(file) as zf:
+        for name in zf.namelist():
+            with zf.open(name) as f:
+                version = np.lib.format.read_magic(f)
+                header = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                          else np.lib.format.read_array_header_2_0)(f)  # fmt: skip
+                shapes[name.removesuffix(".npy")] = header[0]
+    return shapes
 
 
 def _merged(mask: np.ndarray, value: np.ndarray) -> list[tuple[int, int, int, int]]:
@@ -83,6 +97,10 @@ def height_map_blocks(file: str, f: str = "terrain.height_map") -> tuple[list[Bo
     (piecewise constant terrain: steps, stepping stones, rubble), equal neighbours merged into one box; holes become
     gaps."""
     try:
+        shapes = _npz_shapes(file)
+        cells = int(np.prod(shapes.get("z", ())))
+        if cells > MAX_HEIGHT_MAP_CELLS:
+            raise TaskError(f, f"'{file}' has {cells} cells; at most {MAX_HEIGHT_MAP_CELLS} (a coarser grid)")
         with np.load(file, allow_pickle=False) as data:
             arrays = {k: np.asarray(data[k], dtype=float) for k in ("x", "y", "z") if k in data}
     except FileNotFoundError:
