@@ -219,7 +219,8 @@ def goal_on_surfaces(terrain: Terrain, robot, target: np.ndarray, lo: np.ndarray
         raise TaskError("goal", f"the final feet ({', '.join(names)}) keep the standing pose's joints, so they "
                         "stand only where one tilt of the base puts them all on their surfaces; no base position "
                         f"within {GOAL_SEARCH_RADIUS:g} m in the goal's x, y at its yaw does (e.g. one foot on a "
-                        "ramp, the others on the ground); move the goal, free its yaw, or move the terrain")
+                        "ramp, the others on the ground); move the goal, free its yaw or its joints ([goal] joints = "
+                        '"free"), or move the terrain')
     else:
         i = cand[0]
     out = target.copy()
