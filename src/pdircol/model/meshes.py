@@ -112,6 +112,16 @@ def prism(x, y, z_bottom: float, top_lo: float, top_hi: float, axis: int = 0, ya
     return v, np.array(f)
 
 
+TERRAIN_RGBA = (0.62, 0.55, 0.45, 1.0)  # boxes and ramps, in the simulator's frames and the viewer
+
+
+def terrain_rgba(top: float, highest: float) -> tuple[float, float, float, float]:
+    """The colour of a box or ramp whose top reaches ``top`` (m), on terrain whose highest top is ``highest``:
+    :data:`TERRAIN_RGBA`, lighter the higher (up to 35 %), so that blocks of different heights stand apart."""
+    f = 1.0 + 0.35 * (top / highest if highest > 0 else 0.0)
+    return tuple(min(c * f, 1.0) for c in TERRAIN_RGBA[:3]) + (TERRAIN_RGBA[3],)
+
+
 def compact(v, f):
     used, inverse = np.unique(f.reshape(-1), return_inverse=True)
     return v[used], inverse.reshape(-1, 3)

@@ -284,20 +284,25 @@ def _add_floor(spec, floor_z: float, contact: dict, terrain: Terrain = FLAT) -> 
                                     size=[(x[1] - x[0]) / 2, (y[1] - y[0]) / 2, _TILE_DEPTH / 2],
                                     pos=[(x[0] + x[1]) / 2, (y[0] + y[1]) / 2, floor_z - _TILE_DEPTH / 2],
                                     rgba=np.array([0.8, 0.8, 0.8, 1.0]), **world(-1))  # fmt: skip
+    highest = max([b.top_max for b in terrain.boxes], default=0.0)
+
+    def colour(b):
+        return meshes.terrain_rgba(b.top_max, highest)
+
     for i, b in enumerate(terrain.boxes):
         if b.rise:  # a ramp: a convex prism whose top is the ramp's plane (reaching 1 cm below the floor)
             v, _ = meshes.prism(b.x, b.y, floor_z - 0.01, floor_z + b.height, floor_z + b.height + b.rise, b.axis,
                                 b.yaw)  # fmt: skip
             spec.add_mesh(name=f"terrain_ramp_{i}", uservert=v.ravel().tolist())
             spec.worldbody.add_geom(name=f"terrain_box_{i}", type=mujoco.mjtGeom.mjGEOM_MESH,
-                                    meshname=f"terrain_ramp_{i}", rgba=np.array([0.62, 0.55, 0.45, 1.0]),
+                                    meshname=f"terrain_ramp_{i}", rgba=np.array(colour(b)),
                                     **world(i))  # fmt: skip
             continue
         spec.worldbody.add_geom(name=f"terrain_box_{i}", type=mujoco.mjtGeom.mjGEOM_BOX,
                                 size=[(b.x[1] - b.x[0]) / 2, (b.y[1] - b.y[0]) / 2, b.height / 2],
                                 pos=[(b.x[0] + b.x[1]) / 2, (b.y[0] + b.y[1]) / 2, floor_z + b.height / 2],
                                 quat=[np.cos(b.yaw / 2), 0.0, 0.0, np.sin(b.yaw / 2)],
-                                rgba=np.array([0.62, 0.55, 0.45, 1.0]), **world(i))  # fmt: skip
+                                rgba=np.array(colour(b)), **world(i))  # fmt: skip
 
 
 def _ground_tiles(terrain: Terrain, extent: float = _GROUND_EXTENT):
