@@ -330,6 +330,10 @@ class Terrain:
 
     def nearest_foothold(self, px: float, py: float, margin: float = EDGE_MARGIN) -> tuple[float, float]:
         """The point nearest to ``(px, py)`` inside some foothold region (the point itself if it is in one)."""
+        r = self.region(px, py, margin)
+        if r is not None and not r.yaw and r.x[0] <= px <= r.x[1] and r.y[0] <= py <= r.y[1] and \
+                self.surface(px, py) == r.surface:  # fmt: skip
+            return px, py  # in its region: what the search below returns (a candidate at distance 0), at once
         candidates = []
         for x, y in [(px, py), *self._escape_points(px, py, margin)]:
             r = self.region(x, y, margin)
