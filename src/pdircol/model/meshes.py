@@ -5,12 +5,13 @@ and binary STL."""
 from __future__ import annotations
 
 import hashlib
-import math
 import os
 import re
 
 import numpy as np
 import pinocchio as pin
+
+from .terrain import from_frame
 
 
 def is_bvh(geom) -> bool:
@@ -103,10 +104,7 @@ def prism(x, y, z_bottom: float, top_lo: float, top_hi: float, axis: int = 0, ya
     tops = [top_hi if (cx == x1 if axis == 0 else cy == y1) else top_lo for cx, cy in corners]
     v = np.array([[cx, cy, z_bottom] for cx, cy in corners]
                  + [[cx, cy, t] for (cx, cy), t in zip(corners, tops, strict=True)], dtype=float)  # fmt: skip
-    if yaw:
-        c, s, centre = math.cos(yaw), math.sin(yaw), np.array([(x0 + x1) / 2, (y0 + y1) / 2])
-        d = v[:, :2] - centre
-        v[:, :2] = centre + d @ np.array([[c, s], [-s, c]])
+    v[:, 0], v[:, 1] = from_frame(v[:, 0], v[:, 1], yaw, ((x0 + x1) / 2, (y0 + y1) / 2))
     f = [(0, 2, 1), (0, 3, 2), (4, 5, 6), (4, 6, 7), (0, 1, 5), (0, 5, 4), (1, 2, 6), (1, 6, 5), (2, 3, 7),
          (2, 7, 6), (3, 0, 4), (3, 4, 7)]  # fmt: skip
     return v, np.array(f)

@@ -47,11 +47,12 @@ class Box:
     def centre(self) -> tuple[float, float]:
         return (self.x[0] + self.x[1]) / 2, (self.y[0] + self.y[1]) / 2
 
-    @property
-    def rotation(self) -> np.ndarray:
-        """The 2x2 rotation from the box's frame to the world."""
+    def turn(self, vx, vy):
+        """A vector ``(vx, vy)`` of the box's frame in the world's (unchanged when ``yaw`` is 0)."""
+        if not self.yaw:
+            return vx, vy
         c, s = math.cos(self.yaw), math.sin(self.yaw)
-        return np.array([[c, -s], [s, c]])
+        return c * vx - s * vy, s * vx + c * vy
 
     def local(self, px, py):
         """World ``(px, py)`` in the box's frame (the coordinates its ``x``, ``y`` bounds are given in): the same
@@ -81,11 +82,7 @@ class Box:
     @property
     def gradient(self) -> tuple[float, float]:
         """``(dz/dx, dz/dy)`` of the top, in the world."""
-        g = (self.slope, 0.0) if self.axis == 0 else (0.0, self.slope)
-        if not self.yaw:
-            return g
-        c, s = math.cos(self.yaw), math.sin(self.yaw)
-        return c * g[0] - s * g[1], s * g[0] + c * g[1]
+        return self.turn(*((self.slope, 0.0) if self.axis == 0 else (0.0, self.slope)))
 
     def top(self, px, py=0.0):
         """The height of the top at world ``(px, py)``."""
@@ -109,7 +106,8 @@ class Box:
         its own, else those of its corners (its bounding rectangle there)."""
         if yaw == self.yaw:
             return self.x, self.y
-        ux, uy = to_frame(self.corners()[:, 0], self.corners()[:, 1], yaw, centre)
+        corners = self.corners()
+        ux, uy = to_frame(corners[:, 0], corners[:, 1], yaw, centre)
         return (float(ux.min()), float(ux.max())), (float(uy.min()), float(uy.max()))
 
 
@@ -215,6 +213,11 @@ class Terrain:
         for idx in np.ndindex(px.shape):
             out[idx] = self.friction_of(self.surface(float(px[idx]), float(py[idx])), default)
         return out
+
+    @property
+    def top_max(self) -> float:
+        """The highest top of any surface (m; 0 for the ground alone)."""
+        return max([0.0] + [b.top_max for b in self.boxes])
 
     @property
     def flat(self) -> bool:
@@ -384,9 +387,7 @@ class Terrain:
             dtop = np.where((c > b.span[0]) & (c < b.span[1]), b.slope, 0.0) if b.rise else 0.0
             gx = top * dx + (dtop * ind if b.axis == 0 else 0.0)
             gy = top * dy + (dtop * ind if b.axis == 1 else 0.0)
-            if b.yaw:
-                co, si = math.cos(b.yaw), math.sin(b.yaw)
-                gx, gy = co * gx - si * gy, si * gx + co * gy
+            gx, gy = b.turn(gx, gy)
             terms.append(top * ind)
             dterms_x.append(gx)
             dterms_y.append(gy)

@@ -57,7 +57,7 @@ def check_reach(task: Task, robot: Robot) -> None:
     z = task.goal.get("z")
     if z is None or not any(task.contacts[-1]):
         return
-    top = max([0.0] + [b.top_max for b in task.terrain.boxes])
+    top = task.terrain.top_max
     if z[0] > top + robot.reach:
         raise TaskError("goal.z", f"z >= {z[0]:g} m is out of reach: with a foot down the base is at most "
                         f"{top + robot.reach:.2f} m high (the legs reach {robot.reach:.2f} m from the base, the "
@@ -162,7 +162,7 @@ def check_friction_reach(task: Task, robot: Robot) -> None:
     q0 = to_pinocchio(start_pose(task, robot))
     c0 = pin.centerOfMass(m, d, q0)
     c_stand = float(np.linalg.norm(pin.centerOfMass(m, d, robot.q_stand) - robot.q_stand[:3]))
-    top = max([0.0] + [b.top_max for b in task.terrain.boxes])
+    top = task.terrain.top_max
     rise = max(top + robot.reach + c_stand - c0[2], 0.0)  # the CoM ends at most this much higher
     layout = Layout(task.contacts, mesh.knots, robot.nv, robot.nu)
     impacts = sum(sum(b.new) for b in layout.boundaries if b.landing)

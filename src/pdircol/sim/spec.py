@@ -284,10 +284,8 @@ def _add_floor(spec, floor_z: float, contact: dict, terrain: Terrain = FLAT) -> 
                                     size=[(x[1] - x[0]) / 2, (y[1] - y[0]) / 2, _TILE_DEPTH / 2],
                                     pos=[(x[0] + x[1]) / 2, (y[0] + y[1]) / 2, floor_z - _TILE_DEPTH / 2],
                                     rgba=np.array([0.8, 0.8, 0.8, 1.0]), **world(-1))  # fmt: skip
-    highest = max([b.top_max for b in terrain.boxes], default=0.0)
-
     def colour(b):
-        return meshes.terrain_rgba(b.top_max, highest)
+        return meshes.terrain_rgba(b.top_max, terrain.top_max)
 
     for i, b in enumerate(terrain.boxes):
         if b.rise:  # a ramp: a convex prism whose top is the ramp's plane (reaching 1 cm below the floor)

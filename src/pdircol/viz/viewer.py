@@ -191,14 +191,13 @@ def _terrain_blocks(terrain, extent: float = 20.0) -> list:
     """Static drawn blocks of the terrain: ``(placement of a unit cube, colour)`` for every box (from the ground,
     at z = 0 under the foot frames, to its height) and a dark sheet over every gap."""
     out = []
-    highest = max([b.top_max for b in terrain.boxes], default=0.0)
     for b in terrain.boxes:
         if b.rise:
             continue  # ramps: meshes of their own (_ramp_meshes)
         size = np.array([b.x[1] - b.x[0], b.y[1] - b.y[0], b.height])
         centre = np.array([(b.x[0] + b.x[1]) / 2, (b.y[0] + b.y[1]) / 2, b.height / 2])
         turn = pin.utils.rotate("z", b.yaw)
-        out.append((_affine(turn @ np.diag(size), centre), meshes.terrain_rgba(b.top_max, highest)))
+        out.append((_affine(turn @ np.diag(size), centre), meshes.terrain_rgba(b.top_max, terrain.top_max)))
     for g in terrain.gaps:
         x, y = np.clip(g.x, -extent, extent), np.clip(g.y, -extent, extent)
         size = np.array([x[1] - x[0], y[1] - y[0], 0.002])
@@ -241,7 +240,7 @@ def write_viewer(run_dir, fps: float = 50, max_triangles: int = 60000) -> Path:
     for b in plan.terrain.boxes:  # ramps, in world coordinates (identity placement)
         if b.rise:
             ramp = meshes.prism(b.x, b.y, 0.0, b.height, b.height + b.rise, b.axis, b.yaw)
-            colour = meshes.terrain_rgba(b.top_max, max(c.top_max for c in plan.terrain.boxes))
+            colour = meshes.terrain_rgba(b.top_max, plan.terrain.top_max)
             instances.append({"mesh": _add_mesh(mesh_list, *ramp), "color": list(colour), "group": "terrain"})
             blocks.append((_affine(np.eye(3), np.zeros(3)), colour))
     frames, base, near, (lo, hi) = _placements(robot, vm, geoms, copies, times, t_plan, contact, forces,
