@@ -119,6 +119,10 @@ def test_cli_plan_prints_progress(tmp_path):
     )  # fmt: skip
     assert "inf_pr" in proc.stderr and proc.stderr.count("\n") > 5
     assert proc.returncode == 1 and (tmp_path / "report.json").is_file()
+    # not converged: what is still violated, worst first, in the report and in one line
+    found = json.loads((tmp_path / "report.json").read_text())["violations"]
+    assert found and {"constraint", "violation", "unit", "phase", "time_s"} <= set(found[0])
+    assert f"pdircol: still violated: {found[0]['constraint']} by " in proc.stderr
 
 
 def test_checks_report_plans_that_break_them(jump):

@@ -185,6 +185,10 @@ def _cmd_plan(args) -> int:
     if args.quiet:  # the notes are worth a line even without progress output
         for line in rep.get("assumptions", []):
             print(f"pdircol: note: {line}", file=sys.stderr)
+    if rep.get("violations"):
+        from .ocp.diagnosis import violations_line
+
+        print(f"pdircol: still violated: {violations_line(rep['violations'], result.robot.weight)}", file=sys.stderr)
     print(summary_line(rep, out))
     return 0 if rep["converged"] and rep["accurate"] else 1
 

@@ -25,6 +25,7 @@ from .errors import TaskError
 from .model.coordinates import base_rpy, from_pinocchio
 from .model.robot import Robot, load_robot
 from .ocp.defaults import limits_used, resolve
+from .ocp.diagnosis import violations
 from .ocp.footholds import footholds_report, start_pose
 from .ocp.mesh import Mesh
 from .ocp.task import Task
@@ -289,6 +290,8 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
         extra["footholds"] = footholds_report(task, robot.feet)
     report = make_report(task, res, traj, checks, extra)
     report["accurate"] = accurate if res.converged else False
+    if not res.converged:  # what IPOPT left violated, and where (the CLI prints the worst)
+        report["violations"] = violations(tr, res.y)
     if res.converged and not accurate:
         report["status"] = INACCURATE
     result = Plan(task, robot, tr, res, traj, report, errors, rounds, dense)
