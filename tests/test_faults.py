@@ -198,3 +198,13 @@ def test_refinement_stops_before_a_mesh_beyond_the_maximum(monkeypatch):
     task = dataclasses.replace(load_task(TASK), knots=[4, 3, 4])  # 9 nodes, cm-level errors
     p = plan(task, progress=False)
     assert p.status == "inaccurate" and len(p.report["refinement"]) == 1 and p.mesh.n_instants == 9
+
+
+def test_a_refused_plan_leaves_no_output_directory(capsys, tmp_path):
+    """Refused after the output check (a goal out of reach, found when the NLP is set up): the directory the
+    command made for the plan is gone again."""
+    path = tmp_path / "task.toml"
+    path.write_text(sub("x = [0.2, inf]", "z = [2.0, inf]"))
+    out = tmp_path / "runs" / "new"
+    _one_line_exit_2(["plan", path, "--out", out, "-q"], "goal.z", capsys, tmp_path)
+    assert not out.exists()

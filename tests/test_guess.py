@@ -69,3 +69,49 @@ def test_a_long_jump_starts_moving_through_the_stance_where_winding_up_would_sli
     _, short = build(_jump(0.2))
     assert np.array_equal(short.initial_guess(), np.clip(short._sketch()[0], short.lb, short.ub))
     assert np.allclose(from_pinocchio(robot.q_stand)[6:], S[0, 6:])
+
+
+def test_reaching_base_moves_the_base_only_as_far_as_the_stance_feet_need(hyq):
+    from pdircol.model.coordinates import to_pinocchio
+    from pdircol.model.posture import inverse_kinematics, reaching_base
+
+    stand = from_pinocchio(hyq.q_stand)
+    feet = hyq.foot_positions(hyq.q_stand)
+    mask = np.array([True, True, True, False])
+    targets = feet.copy()
+    targets[0, 0] += 0.6  # the left front foot 60 cm ahead: beyond its leg at the standing base
+    fixed = inverse_kinematics(hyq, stand[:6], targets, stand[6:])
+    miss = np.abs(hyq.foot_positions(to_pinocchio(np.r_[stand[:6], fixed])) - targets)[mask].max()
+    assert miss > 0.05
+    base, joints = reaching_base(hyq, stand[:6], targets, stand[6:], mask)
+    reached = hyq.foot_positions(to_pinocchio(np.r_[base, joints]))
+    assert np.abs(reached - targets)[mask].max() < 2e-3
+    assert 0.02 < base[0] - stand[0] < 0.6  # the base moved forward, less than the foot
+    # feet within reach: the base stays (the pull towards the sketch wins once the feet are reached)
+    base2, _ = reaching_base(hyq, stand[:6], feet, stand[6:], mask)
+    assert np.abs(base2 - stand[:6]).max() < 1e-6
+
+
+def test_a_quarter_turn_in_one_walk_cycle_keeps_every_stance_foot_within_reach():
+    from pdircol.model.coordinates import to_pinocchio
+    from pdircol.ocp.guess import REACH_TOLERANCE
+
+    task = parse_task({"name": "t", "robot": {"model": "hyq", "feet": FEET},
+                       "phases": {"contacts": ["1111", "1110", "1111", "1011", "1111", "1101", "1111", "0111",
+                                               "1111"]},
+                       "goal": {"x": 0.0, "y": 0.0, "yaw_deg": 90.0}, "limits": {"torque": 120.0, "friction": 0.4}})
+    robot, tr = build(task)  # fmt: skip
+    S = tr.split(tr.initial_guess())[0]
+    lay = tr.layout
+    P = np.array([robot.foot_positions(to_pinocchio(s)) for s in S])
+    # every stance foot stays where it stood at the first knot of its stance, within the reach tolerance
+    worst = 0.0
+    for j in range(robot.nfeet):
+        first = None
+        for k in range(1, lay.n_knots):
+            first = (first if first is not None else k) if lay.contact[k, j] else None
+            if first is not None:
+                worst = max(worst, float(np.abs(P[k, j] - P[first, j]).max()))
+    assert worst < 2 * REACH_TOLERANCE
+    yaw = np.degrees(S[:, 5])
+    assert np.all(np.diff(yaw) > -2.0) and abs(yaw[-1] - 90.0) < 1e-6  # still a turn, smooth, to the goal

@@ -141,7 +141,6 @@ def _ipopt_value(text: str):
 
 def _cmd_plan(args) -> int:
     from .ocp.task import load_task
-    from .planner import plan
 
     task = load_task(args.task)
     out = Path(args.out) if args.out else Path("runs") / task.name
@@ -158,7 +157,19 @@ def _cmd_plan(args) -> int:
         opts["max_iter"] = args.max_iter
     if args.max_time is not None and not (math.isfinite(args.max_time) and args.max_time > 0):
         raise _input_error("--max-time", f"must be a positive number of seconds, got {args.max_time}")
+    created = not out.exists()
     _check_writable(out)
+    try:
+        return _plan_into(args, task, out, opts)
+    except BaseException:
+        if created and out.is_dir() and not any(out.iterdir()):  # refused or failed before writing: leave no trace
+            out.rmdir()
+        raise
+
+
+def _plan_into(args, task, out: Path, opts: dict) -> int:
+    from .planner import plan
+
     for kv in args.ipopt:
         if "=" not in kv:
             raise _input_error("--ipopt", f"'{kv}' must be KEY=VALUE, e.g. --ipopt mu_strategy=monotone")

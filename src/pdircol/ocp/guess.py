@@ -20,7 +20,7 @@ import pinocchio as pin
 from ..errors import TaskError
 from ..model.coordinates import from_pinocchio, to_pinocchio
 from ..model.feet import foot_radius
-from ..model.posture import inverse_kinematics, motion_torque
+from ..model.posture import inverse_kinematics, motion_torque, reaching_base
 from ..model.robot import Robot
 from ..model.terrain import EDGE_MARGIN, FLAT, Terrain
 from .layout import Layout
@@ -29,6 +29,9 @@ DEFAULT_SWING_HEIGHT = 0.05
 # x m g: a wind-up guess that violates a friction cone by more than this moves through the stance instead
 WIND_UP_FRICTION_SLACK = 0.1
 GRAVITY = 9.81
+# m: a knot whose feet the legs miss by more than this at the sketched base gets the base moved (reaching_base)
+REACH_TOLERANCE = 5e-3
+REACH_SMOOTHING_S = 0.3  # s: how far before and after such a knot the base's move is spread (see _postures)
 
 
 def _smoothstep(a):
@@ -226,6 +229,53 @@ def through_stance_progress(layout: Layout, a: np.ndarray, kt: np.ndarray) -> np
     return out
 
 
+def _ik_pass(layout: Layout, robot: Robot, base: np.ndarray, targets: np.ndarray, joints0: np.ndarray):
+    """Joints ``(K, nu)`` of every knot by IK of the feet at the base ``base (K, 6)`` (each from the previous knot's),
+    and ``{knot: base}`` where a stance foot was out of reach: there the base :func:`reaching_base` found (the joints
+    are those with it)."""
+    qj, joints, moved = joints0.copy(), np.empty((layout.n_knots, robot.nu)), {}
+    for k in range(layout.n_knots):
+        q_prev = qj
+        qj = inverse_kinematics(robot, base[k], targets[k], q_prev)
+        stance = layout.contact[k]
+        if k and stance.any() and _miss(robot, base[k], qj, targets[k], stance) > REACH_TOLERANCE:
+            moved[k], qj = reaching_base(robot, base[k], targets[k], q_prev, stance)
+        joints[k] = qj
+    return joints, moved
+
+
+def _postures(layout: Layout, robot: Robot, base: np.ndarray, targets: np.ndarray, kt: np.ndarray,
+              joints0: np.ndarray) -> np.ndarray:  # fmt: skip
+    """The joints of every knot (IK of the feet targets), moving the sketched ``base (K, 6)`` in place where the
+    legs do not reach a stance foot from it: each such knot's move (:func:`reaching_base`) is spread over
+    :data:`REACH_SMOOTHING_S` before and after it (a hat in time; the largest where two overlap), so the base path
+    stays smooth, then the IK runs again (a knot still out of reach takes its own move). Unchanged where every
+    stance foot is within reach (a straight walk or trot on flat ground).
+
+    A turn in place with one step per foot asks the most: HyQ walking a quarter turn in one cycle, the sketch's base
+    turns with the feet's mean progress, so the first foot to step lands 67.5 deg ahead of the base and out of
+    reach; median of 3 starts 577 -> 101 iterations (41 -> 6 s). Without the spreading, 557."""
+    joints, moved = _ik_pass(layout, robot, base, targets, joints0)
+    if not moved:
+        return joints
+    delta = np.zeros_like(base)
+    for c, b in moved.items():
+        hat = np.clip(1.0 - np.abs(kt - kt[c]) / REACH_SMOOTHING_S, 0.0, None)[:, None] * (b - base[c])
+        delta = np.where(np.abs(hat) > np.abs(delta), hat, delta)
+    delta[0] = 0.0  # the start is given
+    base += delta
+    joints, moved = _ik_pass(layout, robot, base, targets, joints0)
+    for k, b in moved.items():
+        base[k] = b
+    return joints
+
+
+def _miss(robot: Robot, base_s, joints, targets, feet) -> float:
+    """How far (m) the worst of the ``feet`` (a mask) of the posture ``(base_s, joints)`` is from its target."""
+    p = robot.foot_positions(to_pinocchio(np.concatenate([base_s, joints])))
+    return float(np.abs(targets - p)[feet].max())
+
+
 def _neighbours(kt: np.ndarray, k: int) -> tuple[int, int]:
     """The knots before and after knot ``k`` at other times (a boundary's two knots share a time)."""
     a = k - 1 if kt[k - 1] < kt[k] else max(k - 2, 0)
@@ -255,10 +305,8 @@ def sketch(layout: Layout, robot: Robot, s_goal: np.ndarray, swing_height: float
         # the base path starts at the start's height, on the surface the robot starts on: add what the support rises
         base[:, 2] += support.mean(axis=1) - support[0].mean()
     S = np.empty((layout.n_knots, layout.nv))
-    qj = s_stand[6:].copy()
-    for k in range(layout.n_knots):
-        qj = inverse_kinematics(r, base[k], targets[k], qj)
-        S[k, :6], S[k, 6:] = base[k], qj
+    S[:, 6:] = _postures(layout, r, base, targets, kt, s_stand[6:])
+    S[:, :6] = base
     S[0] = s_stand
     Q = [to_pinocchio(s) for s in S]
     V = np.zeros((layout.n_knots, layout.nv))
