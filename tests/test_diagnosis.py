@@ -36,3 +36,20 @@ def test_forces_rank_in_units_of_the_weight(jump_plan):
     scaled = [v["violation"] / (w if v["unit"] in ("N", "N s") else 1.0) for v in found]
     assert scaled == sorted(scaled, reverse=True)
     assert len(state_coordinates(plan.robot)) == 2 * plan.robot.nv
+
+
+def test_a_stopped_solve_reports_the_violation_of_the_iterate_it_keeps():
+    """IPOPT stopped by its iteration limit: the plan keeps the most feasible iterate, and the report's
+    ``constraint_violation`` and ``violations`` are both of that iterate."""
+    from pathlib import Path
+
+    from pdircol.ocp.task import load_task
+    from pdircol.planner import plan
+
+    task = load_task(Path(__file__).resolve().parents[1] / "tasks" / "jump_forward.toml")
+    p = plan(task, options={"max_iter": 8}, progress=False)
+    assert not p.converged
+    found = p.report["violations"]
+    assert found and np.isclose(max(v["violation"] for v in found), p.report["constraint_violation"], rtol=1e-9)
+    assert np.isclose(p.solve.constraint_violation, max(v["violation"] for v in violations(p.transcription,
+                                                                                             p.solve.y)))  # fmt: skip

@@ -200,6 +200,11 @@ def _plan_into(args, task, out: Path, opts: dict) -> int:
         from .ocp.diagnosis import violations_line
 
         print(f"pdircol: still violated: {violations_line(rep['violations'], result.robot.weight)}", file=sys.stderr)
+    elif "violations" in rep and rep["violations"] == []:
+        from .ocp.diagnosis import SHOWN
+
+        print(f"pdircol: the best iterate meets every constraint (within {SHOWN:g}); IPOPT stopped before it proved "
+              "it optimal (a [cost] converges slowly with L-BFGS) and no refinement round followed", file=sys.stderr)
     print(summary_line(rep, out))
     return 0 if rep["converged"] and rep["accurate"] else 1
 

@@ -246,7 +246,9 @@ def solve(tr: Transcription, y0: np.ndarray | None = None, options: dict | None 
     viol = float(max(np.max(cb.cl - g, initial=0.0), np.max(g - cb.cu, initial=0.0)))
     converged = code in (0, 1)
     if not converged and np.isfinite(cb.best[0]) and cb.best[0] < viol:
-        y = cb.best[2]
+        y = cb.best[2]  # the most feasible iterate: its own violation is the one to report
+        g = np.asarray(tr.constraint_values(y))
+        viol = float(max(np.max(cb.cl - g, initial=0.0), np.max(g - cb.cu, initial=0.0)))
     return SolveResult(
         y=y, status=status, status_code=code, converged=converged, iterations=cb.iterations,
         objective=float(info["obj_val"]), solve_time_s=solve_time, build_time_s=build_time,
