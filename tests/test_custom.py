@@ -40,6 +40,7 @@ def test_select_knots():
     assert select_knots(lay, 1, "middle").tolist() == [6]
     assert select_knots(lay, 0, "last").tolist() == [3]
     assert select_knots(lay, 1, 2).tolist() == [6]
+    assert select_knots(lay, 1, "interior").tolist() == [5, 6, 7]  # not the switch instants 4 and 8
     with pytest.raises(ValueError, match="phase 3 out of range"):
         select_knots(lay, 3)
     with pytest.raises(ValueError, match="where='end'"):

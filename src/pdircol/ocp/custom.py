@@ -28,14 +28,15 @@ FD_STEP = 1e-6  # central differences: error ~ step^2 |f'''| + 1e-16 |f| / step,
 
 def select_knots(layout: Layout, phase: int | None = None, where: str | int = "all") -> np.ndarray:
     """Knots of ``phase`` (all phases if ``None``, negative counts from the end): ``"all"``, ``"first"``,
-    ``"last"``, ``"middle"`` or an index into them."""
+    ``"last"``, ``"middle"``, ``"interior"`` (all but the first and the last: a phase's first and last knots are its
+    switch instants, e.g. a flight's lift-off and touchdown with the feet on the ground) or an index into them."""
     if phase is None:
         ks = np.arange(layout.n_knots)
     else:
         if not -layout.n_phases <= phase < layout.n_phases:
             raise ValueError(f"phase {phase} out of range: the task has {layout.n_phases} phases")
         ks = layout.phase_knots[phase]
-    named = {"all": slice(None), "first": [0], "last": [-1], "middle": [len(ks) // 2]}
+    named = {"all": slice(None), "first": [0], "last": [-1], "middle": [len(ks) // 2], "interior": slice(1, -1)}
     if isinstance(where, str):
         if where not in named:
             raise ValueError(f"where={where!r}: use one of {sorted(named)} or a knot index")

@@ -201,22 +201,7 @@ def simulate(robot: Robot, ref: PlanReference, opts: TrackOptions, progress: boo
                 steps.update(t, qm, vm, ref_t)
             ref_t = steps.apply(ref_t)
         if step % every == 0:
-            import os
-            mode = os.environ.get("CONTACT_MODE")
-            if mode:
-                planned = np.asarray(ref_t[3], dtype=bool)
-                i = min(int(np.searchsorted(ref.t, t, side="right")), len(ref.t) - 1)
-                horizon = np.searchsorted(ref.t, t + float(os.environ.get("EARLY_S", "0.05")), side="right")
-                soon = ref.contact[i:max(horizon, i + 1)].any(axis=0)
-                touch = meter.touching.copy()
-                if mode == "early":
-                    c = planned | (touch & soon)
-                else:
-                    c = (planned & touch) | (touch & soon) if touch.any() else planned
-                ref_c = (ref_t[0], ref_t[1], ref_t[2], c)
-                u, phi = ctrl.high_rate(t, qm, vm, ref_c)
-            else:
-                u, phi = ctrl.high_rate(t, qm, vm, ref_t)
+            u, phi = ctrl.high_rate(t, qm, vm, ref_t)
         pd = ctrl.joint_pd(t, qm, vm, ref_t)
         tau = sim.saturate(u + phi + pd)  # what the actuators apply
         sim.apply_torque(data, tau)
