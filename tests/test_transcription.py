@@ -4,6 +4,7 @@ import dataclasses
 
 import numpy as np
 
+from pdircol.model.coordinates import from_pinocchio
 from pdircol.ocp.bounds import stance_fixes_base
 from pdircol.ocp.task import parse_task
 from pdircol.planner import build
@@ -101,3 +102,22 @@ def test_final_base_velocity_is_fixed_unless_the_stance_feet_see_it():
     # three or more feet not on one line see all 6 base velocities; two feet miss the rotation about their line
     assert stance_fixes_base(robot, (1, 1, 1, 1)) and stance_fixes_base(robot, (0, 1, 1, 1))
     assert not stance_fixes_base(robot, (1, 0, 0, 1)) and not stance_fixes_base(robot, (0, 0, 0, 0))
+
+
+def test_a_leg_whose_foot_ends_in_the_air_is_not_held_standing():
+    """Final joints standing (paper IV.D.5) for the legs that stand; a leg lifted in the final phase (a three-legged
+    walk) keeps its joints free, at rest: standing, its foot would hang at the ground's height."""
+    doc = {"name": "three", "robot": {"model": "hyq", "feet": FEET},
+           "phases": {"contacts": ["1111", "1110", "0110", "1110", "1010", "1110", "1100", "1110"]},
+           "goal": {"x": [0.05, float("inf")]},
+           "limits": {"torque": 120.0}}  # fmt: skip
+    robot, tr = build(parse_task(doc))
+    sf = tr.layout.s_idx(tr.layout.n_knots - 1)
+    stand = from_pinocchio(robot.q_stand)
+    lifted = robot.leg_dofs(3)  # rh_foot
+    held = [i for j in range(3) for i in robot.leg_dofs(j)]
+    np.testing.assert_array_equal(tr.lb[sf[held]], stand[held])
+    np.testing.assert_array_equal(tr.ub[sf[held]], stand[held])
+    assert np.all(tr.lb[sf[lifted]] < stand[lifted]) and np.all(tr.ub[sf[lifted]] > stand[lifted])
+    vf = tr.layout.v_idx(tr.layout.n_knots - 1)
+    assert np.all(tr.lb[vf[6:]] == 0.0) and np.all(tr.ub[vf[6:]] == 0.0)  # still at rest

@@ -112,6 +112,10 @@ class Robot:
         """``m g`` (N), the robot's weight: the scale of its contact forces."""
         return self.mass * self.gravity
 
+    def leg_dofs(self, foot: int) -> list[int]:
+        """Indices in ``v`` (and in the optimizer's ``s``) of the joints of ``foot``'s leg, from the hip."""
+        return [int(self.model.joints[j].idx_v) for j in _leg_chains(self)[foot]]
+
     def hip_joints(self) -> list[int]:
         """For every foot, the first joint of its leg (the joint on the path to the root whose parent is the
         floating base)."""

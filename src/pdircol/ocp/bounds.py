@@ -59,7 +59,12 @@ class Bounds:
         if not stance_fixes_base(robot, task.contacts[-1]):
             lo[vf[:6]] = hi[vf[:6]] = 0.0
         if task.final_joints == "standing":  # section IV.D.5 (else: any posture within the joint limits)
-            lo[sf[6:]] = hi[sf[6:]] = s_stand[6:]
+            # a leg whose foot ends in the air is free: standing, its foot would hang at the ground's height
+            held = np.ones(layout.nv, dtype=bool)
+            for j in np.flatnonzero(~np.asarray(task.contacts[-1], dtype=bool)):
+                held[robot.leg_dofs(int(j))] = False
+            held[:6] = False
+            lo[sf[held]] = hi[sf[held]] = s_stand[held]
         for i, key in enumerate(GOAL_KEYS):
             if key in task.goal:
                 a, b = task.goal[key]
