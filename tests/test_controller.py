@@ -125,6 +125,8 @@ def test_track_cli_writes_the_report_and_plot(jump_plan):
               "foot_slip_max_m", "tau_abs_max", "realtime_factor", "options"):  # fmt: skip
         assert k in m
     assert m["options"]["push"]["force"] == 100.0
+    for k in ("base_pos_err_max_t", "base_rot_err_max_t"):  # when the worst error was, within the run
+        assert 0.0 <= m[k] <= m["simulated_time_s"]
     assert (out / "track.png").stat().st_size > 20_000
     bad = subprocess.run([sys.executable, "-m", "pdircol.cli", "track", str(out), "--push", "x"],
                          capture_output=True, text=True)  # fmt: skip

@@ -312,6 +312,12 @@ def _cmd_track(args) -> int:
         f"{m['base_rot_err_max_deg']:.1f} deg), foot slip {m['foot_slip_max_m'] * 1000:.1f} mm, "
         f"max |tau| {m['tau_abs_max']:.0f} Nm, real-time factor {m['realtime_factor']:.1f} -> {args.dir}/track.json"
     )
+    if not m["fell"] and not off and (m["base_pos_err_max_m"] > OFF_PLAN_M or m["base_rot_err_max_deg"] > OFF_PLAN_DEG):
+        worst = (f"{m['base_rot_err_max_deg']:.1f} deg at t = {m['base_rot_err_max_t']:.2f} s"
+                 if m["base_rot_err_max_deg"] > OFF_PLAN_DEG else
+                 f"{100 * m['base_pos_err_max_m']:.1f} cm at t = {m['base_pos_err_max_t']:.2f} s")  # fmt: skip
+        print(f"pdircol: note: it ends on the plan but was off it on the way ({worst}; more than {100 * OFF_PLAN_M:g} "
+              f"cm or {OFF_PLAN_DEG:g} deg); --foot-placement steps against such leans", file=sys.stderr)
     closest = m.get("body_terrain_closest")
     if closest is not None and m["body_terrain_clearance_min_m"] < 0:
         print(f"pdircol: note: {closest['geom']} passed {-100 * m['body_terrain_clearance_min_m']:.1f} cm into the "
