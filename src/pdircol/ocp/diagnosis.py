@@ -27,7 +27,7 @@ MEANING = {
     "swing_height": ("a swing foot is lifted", "m"),
     "joint_velocity_mid": ("a joint speed is within its limit at a midpoint", "rad/s"),
     "foothold": ("a stance foot is in its foothold region", "m"),
-    "final_equilibrium": ("the final state is at rest", ""),
+    "final_equilibrium": ("the final state is in static equilibrium (base acceleration 0)", ""),
     "total_time": ("the total time is within its bounds", "s"),
     "uniform_dt": ("a phase's steps are equal", "s"),
     "phase_duration": ("a phase's duration is within its bounds", "s"),
