@@ -53,3 +53,12 @@ def test_a_stopped_solve_reports_the_violation_of_the_iterate_it_keeps():
     assert found and np.isclose(max(v["violation"] for v in found), p.report["constraint_violation"], rtol=1e-9)
     assert np.isclose(p.solve.constraint_violation, max(v["violation"] for v in violations(p.transcription,
                                                                                              p.solve.y)))  # fmt: skip
+
+
+def test_a_nan_row_is_named_as_such(jump_plan):
+    plan, _ = jump_plan
+    tr, y = plan.transcription, plan.solve.y.copy()
+    y[tr.layout.s_cols[3][0]] = np.nan  # a stance knot's base x
+    found = violations(tr, y)
+    assert found[0]["nan"] and found[0]["violation"] == np.inf
+    assert violations_line(found[:1], plan.robot.weight).startswith(f"{found[0]['constraint']} by NaN (")

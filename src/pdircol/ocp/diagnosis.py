@@ -50,14 +50,15 @@ def state_coordinates(robot) -> list[str]:
 
 
 def violations(tr, y, shown: float = SHOWN) -> list[dict]:
-    """The worst violated row of every constraint family at ``y``: ``{constraint, meaning, unit, violation, knot,
-    phase, time_s}`` (``knot``: the first knot the row depends on; None for rows on time steps only), the largest
-    first (forces in units of the robot's weight, other rows as they are). Families whose rows all hold within
-    ``shown`` are left out."""
+    """The worst violated row of every constraint family at ``y``: ``{constraint, meaning, unit, violation, nan, knot,
+    phase, time_s}`` (``nan``: the row is NaN, its violation counted as infinite; ``knot``: the first knot the row
+    depends on, None for rows on time steps only), the largest first (forces in units of the robot's weight, other
+    rows as they are). Families whose rows all hold within ``shown`` are left out."""
     st, lay = tr.constraint_structure(), tr.layout
     g = np.asarray(tr.constraint_values(y), dtype=float)
     excess = np.maximum(np.maximum(st.lo - g, g - st.hi), 0.0)
-    excess = np.where(np.isnan(excess), np.inf, excess)  # a NaN row is as violated as it gets
+    nan = np.isnan(g)
+    excess = np.where(nan, np.inf, excess)  # a NaN row is as violated as it gets
     first = np.full(st.m, tr.n, dtype=int)
     np.minimum.at(first, np.asarray(st.rows, dtype=int), np.asarray(st.cols, dtype=int))
     n_w = lay.n_knots * lay.nw
@@ -80,6 +81,7 @@ def violations(tr, y, shown: float = SHOWN) -> list[dict]:
             meaning += f"; {state_coordinates(tr.robot)[c]}"
             unit = ("m" if c % lay.nv < 3 else "rad") + ("/s" if c >= lay.nv else "")
         out.append({"constraint": name, "meaning": meaning, "unit": unit, "violation": float(excess[i]),
+                    "nan": bool(nan[i]),
                     "knot": k, "phase": None if k is None else int(lay.knot_phase[k]),
                     "time_s": None if k is None else float(times[k])})  # fmt: skip
     weight = tr.robot.weight
@@ -91,8 +93,11 @@ def violations_line(found: list[dict], weight: float | None = None, at_most: int
     landed) at t = 1.21 s, phase 3``; forces also in units of ``weight`` (m g, N)."""
     parts = []
     for v in found[:at_most]:
-        amount = f"{v['violation']:.3g}" + (f" {v['unit']}" if v["unit"] else "")
-        if weight and v["unit"] in FORCE_UNITS:
+        if v.get("nan"):
+            amount = "NaN"
+        else:
+            amount = f"{v['violation']:.3g}" + (f" {v['unit']}" if v["unit"] else "")
+        if weight and v["unit"] in FORCE_UNITS and not v.get("nan"):
             amount += f" ({v['violation'] / weight:.2g} m g" + (" s)" if v["unit"] == "N s" else ")")
         where = "" if v["knot"] is None else f" at t = {v['time_s']:.2f} s, phase {v['phase']}"
         parts.append(f"{v['constraint']} by {amount} ({v['meaning']}){where}")
