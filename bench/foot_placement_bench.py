@@ -12,10 +12,9 @@ lean of a trot on two diagonal point feet is not actuated, foot placement steps 
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
 from pathlib import Path
+
+from minimal_bench import write_results  # bench/ is on the path when a bench script runs
 
 from pdircol.ocp.task import load_task
 from pdircol.planner import plan
@@ -80,13 +79,7 @@ def main():
         cells = [_cell(row[c]) for c in CONTROLLERS] if row["ok"] else ["not planned"] * 2
         print(f"{row['task']:30s} paper: {cells[0]:42s} foot placement: {cells[1]}", flush=True)
     s = summary(rows)
-    md = markdown(rows, s)
-    print(md.splitlines()[-1])
-    if args.md:
-        Path(args.md).write_text(md)
-    if args.json:
-        meta = {"python": platform.python_version(), "machine": platform.machine(), "cpus": os.cpu_count()}
-        Path(args.json).write_text(json.dumps({"meta": meta, "summary": s, "rows": rows}, indent=2) + "\n")
+    write_results(rows, s, markdown(rows, s), args.md, args.json)
 
 
 if __name__ == "__main__":

@@ -130,13 +130,18 @@ def main():
                 line += f"  track {'ok' if ok else 'FAILED'} {100 * row['tracked_err_final_m']:.1f} cm"
             print(line, flush=True)
     s = summary(rows)
-    md = markdown(rows, s)
+    write_results(rows, s, markdown(rows, s), args.md, args.json)
+
+
+def write_results(rows, s: dict, md: str, md_path: str | None, json_path: str | None) -> None:
+    """Print the markdown's summary line; write the table to ``md_path`` and ``{meta, summary, rows}`` to
+    ``json_path`` (each if given). Shared by the bench scripts that plan and track task files."""
     print(md.splitlines()[-1])
-    if args.md:
-        Path(args.md).write_text(md)
-    if args.json:
+    if md_path:
+        Path(md_path).write_text(md)
+    if json_path:
         meta = {"python": platform.python_version(), "machine": platform.machine(), "cpus": os.cpu_count()}
-        Path(args.json).write_text(json.dumps({"meta": meta, "summary": s, "rows": rows}, indent=2) + "\n")
+        Path(json_path).write_text(json.dumps({"meta": meta, "summary": s, "rows": rows}, indent=2) + "\n")
 
 
 if __name__ == "__main__":

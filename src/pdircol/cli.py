@@ -200,7 +200,7 @@ def _plan_into(args, task, out: Path, opts: dict) -> int:
         from .ocp.diagnosis import violations_line
 
         print(f"pdircol: still violated: {violations_line(rep['violations'], result.robot.weight)}", file=sys.stderr)
-    elif "violations" in rep and rep["violations"] == []:
+    elif rep.get("violations") == []:  # not converged, yet every row holds
         from .ocp.diagnosis import SHOWN
 
         print(f"pdircol: the best iterate meets every constraint (within {SHOWN:g}); IPOPT stopped before it proved "

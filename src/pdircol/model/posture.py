@@ -25,11 +25,15 @@ def inverse_kinematics(robot, base_s: np.ndarray, targets: np.ndarray, q_joints0
         if np.max(np.abs(err)) < 1e-6:
             break
         J = constraint_jacobian(robot, q, [True] * robot.nfeet)[:, 6:]
-        post = IK_POSTURE_WEIGHT * (robot.q_stand[7:] - q[7:])
         H = J.T @ J + (IK_DAMPING + IK_POSTURE_WEIGHT) * np.eye(nu)
-        dq = np.linalg.solve(H, J.T @ err + IK_POSTURE_WEIGHT * post)
+        dq = np.linalg.solve(H, J.T @ err + _posture_pull(robot, q))
         q[7:] = np.clip(q[7:] + dq, robot.q_lower, robot.q_upper)
     return q[7:]
+
+
+def _posture_pull(robot, q: np.ndarray) -> np.ndarray:
+    """The posture term's share of a damped least-squares step: towards the standing joints."""
+    return IK_POSTURE_WEIGHT * (IK_POSTURE_WEIGHT * (robot.q_stand[7:] - q[7:]))
 
 
 def reaching_base(robot, base_s: np.ndarray, targets: np.ndarray, q_joints0: np.ndarray, feet=None,
@@ -49,8 +53,7 @@ def reaching_base(robot, base_s: np.ndarray, targets: np.ndarray, q_joints0: np.
         if np.max(np.abs(err)) < 1e-6:
             break
         J = constraint_jacobian(robot, q, feet)
-        pull = np.r_[base_weight * pin.difference(robot.model, q, q_ref)[:6],
-                     IK_POSTURE_WEIGHT * IK_POSTURE_WEIGHT * (robot.q_stand[7:] - q[7:])]  # fmt: skip
+        pull = np.r_[base_weight * pin.difference(robot.model, q, q_ref)[:6], _posture_pull(robot, q)]
         dv = np.linalg.solve(J.T @ J + W, J.T @ err + pull)
         q = pin.integrate(robot.model, q, dv)
         q[7:] = np.clip(q[7:], robot.q_lower, robot.q_upper)

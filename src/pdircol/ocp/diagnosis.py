@@ -67,6 +67,7 @@ def violations(tr, y, shown: float = SHOWN) -> list[dict]:
     knot_of[on_dt] = lay.interval_left[first[on_dt] - n_w]
     times = lay.knot_times(tr.split(y)[3])
     names = np.asarray(st.names)
+    coordinates = state_coordinates(tr.robot)
     out = []
     for name in dict.fromkeys(st.names):
         rows = np.flatnonzero(names == name)
@@ -78,7 +79,7 @@ def violations(tr, y, shown: float = SHOWN) -> list[dict]:
         if name in STATE_ROWS:  # rows over the state: which coordinate
             size, offset = STATE_ROWS[name]
             c = offset * lay.nv + (i - rows[0]) % (size * lay.nv)
-            meaning += f"; {state_coordinates(tr.robot)[c]}"
+            meaning += f"; {coordinates[c]}"
             unit = ("m" if c % lay.nv < 3 else "rad") + ("/s" if c >= lay.nv else "")
         out.append({"constraint": name, "meaning": meaning, "unit": unit, "violation": float(excess[i]),
                     "nan": bool(nan[i]),

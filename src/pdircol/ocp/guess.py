@@ -254,7 +254,7 @@ def _postures(layout: Layout, robot: Robot, base: np.ndarray, targets: np.ndarra
 
     A turn in place with one step per foot asks the most: HyQ walking a quarter turn in one cycle, the sketch's base
     turns with the feet's mean progress, so the first foot to step lands 67.5 deg ahead of the base and out of
-    reach; median of 3 starts 577 -> 101 iterations (41 -> 6 s). Without the spreading, 557."""
+    reach; median of 3 starts 577 -> 124 iterations (41 -> 10 s). Without the spreading, 557."""
     joints, moved = _ik_pass(layout, robot, base, targets, joints0)
     if not moved:
         return joints
