@@ -117,6 +117,7 @@ OPTION_CASES = [  # (argv with GOOD / CORRUPT / EMPTY / TASK / FILE placeholders
     (["track", "GOOD", "--noise", "-1"], "--noise"),
     (["track", "GOOD", "--push", "lots"], "--push"),
     (["track", "GOOD", "--push", "100:w:50"], "--push"),
+    (["track", "GOOD", "--controller", "mpc"], "--controller"),
     (["render", "GOOD", "--speed", "1e-6"], "--speed"),
     (["render", "GOOD", "--size", "big"], "--size"),
     (["render", "GOOD", "--size", "100000x100000"], "--size"),

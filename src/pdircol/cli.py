@@ -94,9 +94,9 @@ def _parser() -> argparse.ArgumentParser:
         "track",
         help="execute DIR/trajectory.npz in MuJoCo under the whole-body controller; write DIR/track.json + .png",
         description="Simulate the plan in MuJoCo (model built from the robot's URDF) under the whole-body "
-        "feedback-linearization controller (250 Hz, paper eq. 28-30) over a joint PD (1 kHz), then hold the "
-        "final posture. Writes DIR/track.json (fell, base errors, foot slip, max torque, real-time factor, "
-        "options), DIR/track.npz (the 250 Hz log) and DIR/track.png (plan vs executed base, torque split).",
+        "feedback-linearization controller (250 Hz, paper eq. 28-30; or --controller lqr) over a joint PD (1 kHz), "
+        "then hold the final posture. Writes DIR/track.json (fell, base errors, foot slip, max torque, real-time "
+        "factor, options), DIR/track.npz (the 250 Hz log) and DIR/track.png (plan vs executed base, torque split).",
         epilog=TRACK_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -110,6 +110,9 @@ def _parser() -> argparse.ArgumentParser:
     tr.add_argument("--no-feedback", action="store_true", help="feed-forward + joint PD only (the baseline)")
     tr.add_argument("--foot-placement", action="store_true", help="swing feet land at the capture point of the base's "
                     "velocity error (beyond the paper's controller; pdircol.control.footstep)")  # fmt: skip
+    tr.add_argument("--controller", default="wbc", metavar="NAME",
+                    help="wbc: the paper's feedback linearization (default); lqr: time-varying LQR along the plan in "
+                    "the constraint-consistent subspace (beyond the paper; pdircol.control.lqr)")  # fmt: skip
     tr.add_argument("--hold", type=float, default=1.0, help="seconds of holding the final posture (default 1)")
     tr.add_argument("--seed", type=int, default=0, help="seed of the noise")
     tr.add_argument("--no-plot", action="store_true", help="skip track.png")
@@ -282,7 +285,7 @@ def _cmd_render(args) -> int:
 
 def _cmd_track(args) -> int:
     from .sim.mujoco_model import SIM_FRICTION
-    from .sim.simulation import Push, TrackOptions
+    from .sim.simulation import CONTROLLERS, Push, TrackOptions
     from .tracking import track
 
     if args.friction is None:
@@ -294,10 +297,12 @@ def _cmd_track(args) -> int:
         raise PdircolError("--noise and --hold must be numbers >= 0")
     if args.hold > MAX_HOLD_S:
         raise PdircolError(f"--hold: at most {MAX_HOLD_S:g} s of standing after the plan, got {args.hold:g}")
+    if args.controller not in CONTROLLERS:
+        raise PdircolError(f"--controller: one of {', '.join(CONTROLLERS)}, got '{args.controller}'")
     opts = TrackOptions(
         mass_scale=args.mass_scale, friction=args.friction, push=Push.parse(args.push) if args.push else None,
         noise=args.noise, feedback=not args.no_feedback, seed=args.seed, hold=args.hold,
-        foot_placement=args.foot_placement,
+        foot_placement=args.foot_placement, controller=args.controller,
     )  # fmt: skip
     m = track(args.dir, opts, progress=not args.quiet, plot=not args.no_plot)
     off = m["base_pos_err_final_m"] > OFF_PLAN_M or m["base_rot_err_final_deg"] > OFF_PLAN_DEG
@@ -317,7 +322,8 @@ def _cmd_track(args) -> int:
                  if m["base_rot_err_max_deg"] > OFF_PLAN_DEG else
                  f"{100 * m['base_pos_err_max_m']:.1f} cm at t = {m['base_pos_err_max_t']:.2f} s")  # fmt: skip
         print(f"pdircol: note: it ends on the plan but was off it on the way ({worst}; more than {100 * OFF_PLAN_M:g} "
-              f"cm or {OFF_PLAN_DEG:g} deg); --foot-placement steps against such leans", file=sys.stderr)
+              f"cm or {OFF_PLAN_DEG:g} deg); --controller lqr or --foot-placement act against such leans",
+              file=sys.stderr)  # fmt: skip
     closest = m.get("body_terrain_closest")
     if closest is not None and m["body_terrain_clearance_min_m"] < 0:
         print(f"pdircol: note: {closest['geom']} passed {-100 * m['body_terrain_clearance_min_m']:.1f} cm into the "

@@ -16,7 +16,7 @@ def track(source, opts: TrackOptions | None = None, progress: bool = True, plot:
     ``source``: a :class:`~pdircol.planner.Plan` (simulated from memory, nothing written) or a run directory with
     ``trajectory.npz`` (``track.json``, ``track.npz`` and, with ``plot``, ``track.png`` are written there).
     ``opts`` or keyword arguments: :class:`~pdircol.sim.simulation.TrackOptions` (``mass_scale``, ``friction``,
-    ``push``, ``noise``, ``feedback``, ``foot_placement``, ``seed``, ``hold``, ``gains``).
+    ``push``, ``noise``, ``feedback``, ``foot_placement``, ``controller``, ``seed``, ``hold``, ``gains``).
     """
     opts = opts or TrackOptions(**options)
     if not isinstance(source, str | Path):
@@ -39,7 +39,8 @@ def track(source, opts: TrackOptions | None = None, progress: bool = True, plot:
     if plot:
         from .viz.plots import plot_tracking
 
-        fb = "feedback linearization + joint PD" if opts.feedback else "feed-forward + joint PD (no feedback)"
+        law = {"wbc": "feedback linearization", "lqr": "time-varying LQR"}[opts.controller]
+        fb = f"{law} + joint PD" if opts.feedback else "feed-forward + joint PD (no feedback)"
         title = f"{d.name}: {fb}; mass x{opts.mass_scale:g}, friction {opts.friction:g}"
         if opts.push:
             title += f", push {opts.push.force:g} N {opts.push.axis} {opts.push.duration_ms:g} ms"

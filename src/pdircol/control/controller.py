@@ -60,18 +60,29 @@ def joint_pd_gains(robot: Robot, gains: Gains) -> tuple[np.ndarray, np.ndarray]:
 
 
 class PlanReference:
-    """The plan's dense samples (``trajectory.npz``), interpolated linearly in time; held after the end."""
+    """The plan's dense samples (``trajectory.npz``), interpolated linearly in time; held after the end.
 
-    def __init__(self, t, q, v, tau, contact):
+    ``hold_torque``: the torque commanded after the end, while the final posture is held (default: the plan's last
+    sample; :meth:`held_by` sets the one that holds the final posture at rest, which the plan's last torque need
+    not do: the jump's accelerates the base at 5 m/s^2)."""
+
+    def __init__(self, t, q, v, tau, contact, hold_torque=None):
         self.t = np.asarray(t, dtype=float)
         self.q, self.v, self.tau = np.asarray(q), np.asarray(v), np.asarray(tau)
         self.contact = np.asarray(contact, dtype=bool)
+        self.hold_torque = self.tau[-1] if hold_torque is None else np.asarray(hold_torque, dtype=float)
 
     @classmethod
     def from_plan_file(cls, plan) -> PlanReference:
         """From a :class:`pdircol.rundir.PlanFile` (``rundir.read_plan(DIR)``)."""
         z = plan.dense
         return cls(z["t"], z["q"], z["v"], z["tau"], z["contact"])
+
+    def held_by(self, robot: Robot) -> PlanReference:
+        """The same reference, held after the end with the joint torques that keep the final posture at rest on
+        the final stance feet (:meth:`Robot.holding_torque`)."""
+        hold = robot.holding_torque(self.q[-1], self.contact[-1]) if np.any(self.contact[-1]) else self.tau[-1]
+        return PlanReference(self.t, self.q, self.v, self.tau, self.contact, hold)
 
     @property
     def duration(self) -> float:
@@ -83,7 +94,7 @@ class PlanReference:
         if t <= ts[0]:
             return self.q[0].copy(), self.v[0].copy(), self.tau[0].copy(), self.contact[0]
         if t >= ts[-1]:
-            return self.q[-1].copy(), np.zeros_like(self.v[-1]), self.tau[-1].copy(), self.contact[-1]
+            return self.q[-1].copy(), np.zeros_like(self.v[-1]), self.hold_torque.copy(), self.contact[-1]
         i = int(np.searchsorted(ts, t, side="right")) - 1
         h = ts[i + 1] - ts[i]
         a = 0.0 if h <= 0 else (t - ts[i]) / h

@@ -196,9 +196,15 @@ class Robot:
 
     def standing_torque(self) -> np.ndarray:
         """Joint torques holding the standing configuration with all feet down (least-norm forces)."""
-        q = self.q_stand
+        return self.holding_torque(self.q_stand)
+
+    def holding_torque(self, q: np.ndarray, mask=None) -> np.ndarray:
+        """Joint torques holding ``q`` at rest on the feet of ``mask`` (default: all), least-norm contact forces."""
         g = pin.computeGeneralizedGravity(self.model, self.data, q)
-        J = self.foot_jacobians(q).reshape(-1, self.nv)
+        J = self.foot_jacobians(q)
+        if mask is not None:
+            J = J[np.asarray(mask, dtype=bool)]
+        J = J.reshape(-1, self.nv)
         # g = S^T tau + J^T lam: the base rows fix lam (least norm), the joint rows then give tau.
         lam = np.linalg.lstsq(J[:, :6].T, g[:6], rcond=None)[0]
         return g[6:] - J[:, 6:].T @ lam

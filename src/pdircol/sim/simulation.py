@@ -19,6 +19,7 @@ import pinocchio as pin
 from .. import rundir
 from ..control.controller import CONTROL_RATE_HZ, PD_RATE_HZ, Gains, PlanReference, WholeBodyController
 from ..control.footstep import FootPlacement
+from ..control.lqr import LqrController
 from ..errors import PdircolError
 from ..model.coordinates import base_rotation
 from ..model.robot import Robot
@@ -27,6 +28,7 @@ from .mujoco_model import SIM_FRICTION, build_sim_model
 from .spec import BODY_GEOM_PREFIX
 
 AXES = {"x": 0, "y": 1, "z": 2}
+CONTROLLERS = ("wbc", "lqr")  # TrackOptions.controller: the paper's (control.controller), control.lqr
 
 
 @dataclass
@@ -59,6 +61,7 @@ class TrackOptions:
     noise: float = 0.0  # std of the base-pose estimate (m, rad); base-velocity estimate gets 10x (m/s, rad/s)
     feedback: bool = True  # False: feed-forward + joint PD only (the baseline)
     foot_placement: bool = False  # swing feet land at the capture point (pdircol.control.footstep)
+    controller: str = "wbc"  # "wbc": the paper's feedback linearization; "lqr": pdircol.control.lqr
     seed: int = 0
     hold: float = 1.0  # s of holding the final posture after the plan
     gains: Gains = field(default_factory=Gains)
@@ -169,7 +172,17 @@ def simulate(robot: Robot, ref: PlanReference, opts: TrackOptions, progress: boo
                           terrain=terrain, visuals=False)  # fmt: skip  (not drawn: the same physics, 2 s less on Go1)
     model = sim.model
     data = mujoco.MjData(model)
-    ctrl = WholeBodyController(robot, ref, opts.gains, feedback=opts.feedback)
+    if opts.controller not in CONTROLLERS:
+        raise PdircolError(f"controller: one of {', '.join(CONTROLLERS)}, got '{opts.controller}'")
+    ref = ref.held_by(robot)  # the final posture held at rest after the plan
+    if opts.feedback and opts.controller == "lqr":
+        t0 = time.perf_counter()
+        ctrl = LqrController(robot, ref, opts.gains)
+        if progress:
+            print(f"LQR gains along the plan's {len(ref.t)} samples in {time.perf_counter() - t0:.1f} s",
+                  file=sys.stderr, flush=True)  # fmt: skip
+    else:  # without feedback both are the same baseline: feed-forward and the joint PD
+        ctrl = WholeBodyController(robot, ref, opts.gains, feedback=opts.feedback)
     steps = FootPlacement(robot, ref.t, ref.contact) if opts.foot_placement else None
     rng = np.random.default_rng(opts.seed)
     q0 = ref.at(0.0)[0]
