@@ -183,3 +183,16 @@ def test_lqr_holds_the_lean_of_a_trot_on_point_feet():
     m = track(p, progress=False, plot=False, controller="lqr")
     assert not m["fell"] and m["base_pos_err_final_m"] < 0.01
     assert m["base_rot_err_max_deg"] < 2.0 and m["base_rot_err_max_deg"] < paper["base_rot_err_max_deg"] / 3
+
+
+def test_cli_tracks_under_the_lqr(jump_plan, capsys):
+    """``pdircol track DIR --controller lqr``: exit 0, the gains' line, track.json says which controller ran."""
+    import json
+
+    from pdircol import cli
+
+    _, out = jump_plan
+    assert cli.main(["track", str(out), "--controller", "lqr", "--no-plot"]) == 0
+    err = capsys.readouterr().err
+    assert "LQR gains along the plan's" in err and "Traceback" not in err
+    assert json.loads((out / "track.json").read_text())["options"]["controller"] == "lqr"
