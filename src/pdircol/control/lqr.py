@@ -38,6 +38,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from ..model.dynamics import impulse_derivatives
 from ..model.projected import constraint_jacobian
 from ..model.robot import Robot
 from .controller import CONTROL_RATE_HZ, Gains, PlanReference, WholeBodyController
@@ -131,11 +132,8 @@ class LinearizedPlan:
         nv = r.nv
         cs = r.contact_set(contact)
         pin.impulseDynamics(r.model, cs.data, q, v_minus, cs.models, cs.datas, 0.0, r.prox)
-        cs.data.dvc_dq[:] = 0.0  # accumulated by pin 4.0.0 (see model.dynamics.ImpactMap)
-        pin.computeImpulseDynamicsDerivatives(r.model, cs.data, cs.models, cs.datas, 0.0, r.prox)
         M = np.eye(self.nx)
-        M[nv:, :nv] = cs.data.ddq_dq
-        M[nv:, nv:] = cs.data.ddq_dv + np.eye(nv)  # Pinocchio's ddq_dv is d(v+ - v-)/dv-
+        M[nv:, :nv], M[nv:, nv:] = impulse_derivatives(r, cs)
         return M
 
     def basis(self, q, v, contact) -> np.ndarray:

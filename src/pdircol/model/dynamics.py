@@ -148,16 +148,22 @@ class ImpactMap:
         lam = cs.data.impulse_c.copy()
         if not derivatives:
             return vp, None, None, lam, None, None
-        # computeImpulseDynamicsDerivatives adds to data.dvc_dq instead of overwriting it (pin 4.0.0): without the
-        # reset, each call would add the previous calls' dv+/dq to its own (measured, see bench/eval_bench.py).
-        cs.data.dvc_dq[:] = 0.0
-        pin.computeImpulseDynamicsDerivatives(r.model, cs.data, cs.models, cs.datas, 0.0, r.prox)
+        d_dq, d_dv = impulse_derivatives(r, cs)
         if Kinv is None:
             Kinv = base_rates(s[None, 3:6])[3][0]
-        d_ds, dlam_ds = (_base_to_optimizer(d, Kinv) for d in (cs.data.ddq_dq, cs.data.dlambda_dq))
-        # Pinocchio stores d(v+ - v-)/dv- in data.ddq_dv (checked against finite differences in the tests).
-        d_dv = cs.data.ddq_dv + np.eye(r.nv)
+        d_ds, dlam_ds = (_base_to_optimizer(d, Kinv) for d in (d_dq, cs.data.dlambda_dq))
         return vp, d_ds, d_dv, lam, dlam_ds, cs.data.dlambda_dv.copy()
+
+
+def impulse_derivatives(r: Robot, cs) -> tuple[np.ndarray, np.ndarray]:
+    """``(dv+/dq, dv+/dv-)`` in Pinocchio's tangent space of the impact just evaluated by ``pin.impulseDynamics`` on
+    the contact set ``cs`` (its ``data`` then also holds ``dlambda_dq``, ``dlambda_dv``)."""
+    # computeImpulseDynamicsDerivatives adds to data.dvc_dq instead of overwriting it (pin 4.0.0): without the
+    # reset, each call would add the previous calls' dv+/dq to its own (measured, see bench/eval_bench.py).
+    cs.data.dvc_dq[:] = 0.0
+    pin.computeImpulseDynamicsDerivatives(r.model, cs.data, cs.models, cs.datas, 0.0, r.prox)
+    # Pinocchio stores d(v+ - v-)/dv- in data.ddq_dv (checked against finite differences in the tests).
+    return cs.data.ddq_dq, cs.data.ddq_dv + np.eye(r.nv)
 
 
 def _base_to_optimizer(D: np.ndarray, Kinv: np.ndarray) -> np.ndarray:
