@@ -44,5 +44,6 @@ def track(source, opts: TrackOptions | None = None, progress: bool = True, plot:
         title = f"{d.name}: {fb}; mass x{opts.mass_scale:g}, friction {opts.friction:g}"
         if opts.push:
             title += f", push {opts.push.force:g} N {opts.push.axis} {opts.push.duration_ms:g} ms"
-        plot_tracking(log, robot, d / "track.png", title=title)
+        term = "eq. 30" if opts.controller == "wbc" else "-K dx"
+        plot_tracking(log, robot, d / "track.png", title=title, feedback=term)
     return metrics

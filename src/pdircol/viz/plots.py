@@ -39,7 +39,7 @@ def shade_phases(ax, t, contact):
     return colours
 
 
-def plot_tracking(log, robot, path, title: str = "") -> None:
+def plot_tracking(log, robot, path, title: str = "", feedback: str = "eq. 30") -> None:
     """Planned vs executed base position and orientation (paper Fig. 4) and the feed-forward vs feedback
     torque split for two legs (paper Fig. 6)."""
     plt = _mpl()
@@ -68,7 +68,8 @@ def plot_tracking(log, robot, path, title: str = "") -> None:
             ax.plot(t, log.tau_ff[:, i], f"C{c}-", lw=1.5, label=f"{names[i]} feed-forward u*")
             ax.plot(t, log.tau_fb[:, i] + log.tau_pd[:, i], f"C{c}:", lw=1.5, label=f"{names[i]} feedback")
         shade_phases(ax, t, log.planned_contact)
-        ax.set(xlabel="time [s]", ylabel="torque [Nm]", title=f"{leg}: feed-forward vs feedback (eq. 30 + joint PD)")
+        ax.set(xlabel="time [s]", ylabel="torque [Nm]",
+               title=f"{leg}: feed-forward vs feedback ({feedback} + joint PD)")  # fmt: skip
         ax.legend(ncol=2, fontsize=7)
     if title:
         fig.suptitle(title)
