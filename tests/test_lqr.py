@@ -61,7 +61,8 @@ def test_discrete_error_dynamics_match_the_nonlinear_flow(hyq, mask):
         Ac, Bc, _, _ = lin.continuous(q, v, tau, mask)
         A, B = lqr._discretize(Ac, Bc, lin.pd, dt)
         q1, v1 = _flow(hyq, q, v, tau, mask, (q, v), kp, kd, dt)
-        dx = 1e-5 * lin.Z[0] @ rng.standard_normal(lin.Z[0].shape[1])
+        Z = lin.samples[0].Z
+        dx = 1e-5 * Z @ rng.standard_normal(Z.shape[1])
         du = 1e-3 * rng.standard_normal(hyq.nu)
         nv = hyq.nv
         q2, v2 = _flow(hyq, pin.integrate(hyq.model, q, dx[:nv]), v + dx[nv:], tau + du, mask, (q, v), kp, kd, dt)

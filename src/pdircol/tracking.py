@@ -7,7 +7,7 @@ from pathlib import Path
 
 from . import rundir
 from .control.controller import PlanReference
-from .sim.simulation import TrackOptions, save_log, simulate
+from .sim.simulation import CONTROLLERS, TrackOptions, save_log, simulate
 
 
 def track(source, opts: TrackOptions | None = None, progress: bool = True, plot: bool = True, **options) -> dict:
@@ -39,11 +39,10 @@ def track(source, opts: TrackOptions | None = None, progress: bool = True, plot:
     if plot:
         from .viz.plots import plot_tracking
 
-        law = {"wbc": "feedback linearization", "lqr": "time-varying LQR"}[opts.controller]
-        fb = f"{law} + joint PD" if opts.feedback else "feed-forward + joint PD (no feedback)"
+        law = CONTROLLERS[opts.controller]
+        fb = f"{law.LAW} + joint PD" if opts.feedback else "feed-forward + joint PD (no feedback)"
         title = f"{d.name}: {fb}; mass x{opts.mass_scale:g}, friction {opts.friction:g}"
         if opts.push:
             title += f", push {opts.push.force:g} N {opts.push.axis} {opts.push.duration_ms:g} ms"
-        term = "eq. 30" if opts.controller == "wbc" else "-K dx"
-        plot_tracking(log, robot, d / "track.png", title=title, feedback=term)
+        plot_tracking(log, robot, d / "track.png", title=title, feedback=law.FEEDBACK_TERM)
     return metrics

@@ -116,6 +116,8 @@ def base_error(q: np.ndarray, v: np.ndarray, q_ref: np.ndarray, v_ref: np.ndarra
 class WholeBodyController:
     """Feed-forward plan torques plus projected inverse-dynamics feedback (eq. 28-30) and the joint PD."""
 
+    LAW, FEEDBACK_TERM = "feedback linearization", "eq. 30"  # what plots and titles call it
+
     def __init__(self, robot: Robot, reference: PlanReference, gains: Gains | None = None, feedback: bool = True):
         self.robot, self.ref = robot, reference
         self.gains = gains or Gains()

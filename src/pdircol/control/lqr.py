@@ -35,6 +35,8 @@ Measured over the shipped, minimal and user tasks: README, section "Execute a pl
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pinocchio as pin
 
@@ -69,37 +71,49 @@ def _projection(Z: np.ndarray, Q: np.ndarray) -> np.ndarray:
     return np.linalg.solve(ZQ @ Z, ZQ)
 
 
+@dataclass
+class Sample:
+    """One sample's discrete error dynamics ``dx+ = A dx + B du`` (over the control period that follows it), the
+    basis ``Z`` of its consistent errors, the effort basis and weight ``(U, R)`` (:func:`effort_basis`) and the
+    contact forces' derivatives ``(Lx, Lu)`` (``Lx`` with the joint PD closed)."""
+
+    A: np.ndarray
+    B: np.ndarray
+    Z: np.ndarray
+    U: np.ndarray
+    R: np.ndarray
+    Lx: np.ndarray
+    Lu: np.ndarray
+
+
 class LinearizedPlan:
-    """Discrete-time error dynamics ``dx+ = A_k dx + B_k du`` between the plan's samples and the bases ``Z_k``."""
+    """The plan's samples linearized (:class:`Sample` each, in :attr:`samples`); touchdowns map through the
+    impact."""
 
     def __init__(self, robot: Robot, ref: PlanReference, joint_kp: np.ndarray, joint_kd: np.ndarray):
         self.robot = robot
         nv, nu = robot.nv, robot.nu
         self.nx = 2 * nv
         n = len(ref.t)
-        self.A = np.empty((n, self.nx, self.nx))
-        self.B = np.empty((n, self.nx, nu))
-        self.U, self.R = [], []  # effort bases and weights (effort_basis)
-        self.Z = []
-        self.Lx, self.Lu = [], []  # d lambda / d dx (with the joint PD closed), d lambda / d du
         self.pd = np.zeros((nu, self.nx))  # tau_pd = -pd @ dx
         self.pd[:, 6:nv] = np.diag(joint_kp)
         self.pd[:, nv + 6 :] = np.diag(joint_kd)
         dts = np.diff(ref.t)
+        self.samples = []
         for k in range(n):
-            q, v, tau, contact = ref.q[k], ref.v[k], ref.tau[k], ref.contact[k]
-            Ac, Bc, Lx, Lu = self.continuous(q, v, tau, contact)
-            self.Lx.append(Lx - Lu @ self.pd)
-            self.Lu.append(Lu)
-            dt = float(dts[min(k, n - 2)]) if n > 1 else 1.0 / 250.0
-            self.A[k], self.B[k] = _discretize(Ac, Bc, self.pd, dt)
-            U, R = effort_basis(Bc[nv:])
-            self.U.append(U)
-            self.R.append(R)
-            if k + 1 < n and np.any(ref.contact[k + 1] & ~contact):  # a touchdown between k and k + 1
-                imp = self.impact(ref.q[k + 1], v, ref.contact[k + 1])
-                self.A[k], self.B[k] = imp @ self.A[k], imp @ self.B[k]
-            self.Z.append(self.basis(q, v, contact))
+            dt = float(dts[min(k, n - 2)]) if n > 1 else 1.0 / CONTROL_RATE_HZ
+            s = self.sample(ref.q[k], ref.v[k], ref.tau[k], ref.contact[k], dt)
+            if k + 1 < n and np.any(ref.contact[k + 1] & ~ref.contact[k]):  # a touchdown between k and k + 1
+                imp = self.impact(ref.q[k + 1], ref.v[k], ref.contact[k + 1])
+                s.A, s.B = imp @ s.A, imp @ s.B
+            self.samples.append(s)
+
+    def sample(self, q, v, tau, contact, dt: float) -> Sample:
+        """The :class:`Sample` at state ``(q, v)``, torque ``tau`` and stance set ``contact``, over ``dt``."""
+        Ac, Bc, Lx, Lu = self.continuous(q, v, tau, contact)
+        A, B = _discretize(Ac, Bc, self.pd, dt)
+        U, R = effort_basis(Bc[self.robot.nv :])
+        return Sample(A, B, self.basis(q, v, contact), U, R, Lx - Lu @ self.pd, Lu)
 
     def continuous(self, q, v, tau, contact):
         """``(A_c, B_c, L_x, L_u)``: the open-loop error dynamics (module docstring) and the derivatives of the
@@ -212,6 +226,8 @@ class LqrController(WholeBodyController):
     """Feed-forward plan torques, the time-varying LQR feedback (``high_rate``, 250 Hz) and the paper's controller's
     joint PD (``joint_pd``, 1 kHz)."""
 
+    LAW, FEEDBACK_TERM = "time-varying LQR", "-K dx"
+
     def __init__(self, robot: Robot, reference: PlanReference, gains: Gains | None = None):
         super().__init__(robot, reference, gains)
         self.K = self._gains()
@@ -228,20 +244,17 @@ class LqrController(WholeBodyController):
         n = len(ref.t)
         w = FORCE_WEIGHT / r.mass**2
 
-        def stage(Z, U, R, Q, Lx, Lu):
+        def stage(s: Sample, Q):
             """Reduced stage cost ``(Qz, Rw, N)`` of ``z^T Qz z + w^T Rw w + 2 z^T N w``."""
-            LZ, LU = Lx @ Z, Lu @ U
-            return Z.T @ Q @ Z + w * LZ.T @ LZ, R + w * LU.T @ LU, w * LZ.T @ LU
+            LZ, LU = s.Lx @ s.Z, s.Lu @ s.U
+            return s.Z.T @ Q @ s.Z + w * LZ.T @ LZ, s.R + w * LU.T @ LU, w * LZ.T @ LU
 
         # the held final posture: the plant at rest in the final state
-        last = ref.q[-1], np.zeros(r.nv), ref.hold_torque, ref.contact[-1]
-        Ac, Bc, Lx, Lu = lin.continuous(*last)
-        Ah, Bh = _discretize(Ac, Bc, lin.pd, 1.0 / CONTROL_RATE_HZ)
-        Zh, Qh = lin.basis(last[0], last[1], last[3]), np.diag(state_weight(r, self.gains, last[3]))
-        Uh, Rh = effort_basis(Bc[r.nv :])
-        Pi_h = _projection(Zh, Qh)
-        Ar, Br = Pi_h @ Ah @ Zh, Pi_h @ Bh @ Uh
-        Qz, Rw, N = stage(Zh, Uh, Rh, Qh, Lx - Lu @ lin.pd, Lu)
+        hold = lin.sample(ref.q[-1], np.zeros(r.nv), ref.hold_torque, ref.contact[-1], 1.0 / CONTROL_RATE_HZ)
+        Qh = np.diag(state_weight(r, self.gains, ref.contact[-1]))
+        Pi_h = _projection(hold.Z, Qh)
+        Ar, Br = Pi_h @ hold.A @ hold.Z, Pi_h @ hold.B @ hold.U
+        Qz, Rw, N = stage(hold, Qh)
         P = Qz.copy()
         for _ in range(HOLD_ITERATIONS):
             P_new, Kr = _riccati_step(P, Ar, Br, Qz, Rw, N)
@@ -250,17 +263,17 @@ class LqrController(WholeBodyController):
             if done:
                 break
         K = np.empty((n + 1, r.nu, lin.nx))
-        K[n] = Uh @ Kr @ Pi_h
+        K[n] = hold.U @ Kr @ Pi_h
         Pi_next = Pi_h
         for k in range(n - 1, -1, -1):
-            Z, U = lin.Z[k], lin.U[k]
+            s = lin.samples[k]
             Q = np.diag(state_weight(r, self.gains, ref.contact[k]))
-            Pi = _projection(Z, Q)
+            Pi = _projection(s.Z, Q)
             # the next error is read as the controller will read it, through Pi: at a touchdown, a landing foot
             # off its planned foothold makes a new foothold, not an error of the base
-            Ar, Br = Pi_next @ lin.A[k] @ Z, Pi_next @ lin.B[k] @ U
-            P, Kr = _riccati_step(P, Ar, Br, *stage(Z, U, lin.R[k], Q, lin.Lx[k], lin.Lu[k]))
-            K[k] = U @ Kr @ Pi
+            Ar, Br = Pi_next @ s.A @ s.Z, Pi_next @ s.B @ s.U
+            P, Kr = _riccati_step(P, Ar, Br, *stage(s, Q))
+            K[k] = s.U @ Kr @ Pi
             Pi_next = Pi
         return K
 

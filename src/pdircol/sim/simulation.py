@@ -28,7 +28,7 @@ from .mujoco_model import SIM_FRICTION, build_sim_model
 from .spec import BODY_GEOM_PREFIX
 
 AXES = {"x": 0, "y": 1, "z": 2}
-CONTROLLERS = ("wbc", "lqr")  # TrackOptions.controller: the paper's (control.controller), control.lqr
+CONTROLLERS = {"wbc": WholeBodyController, "lqr": LqrController}  # TrackOptions.controller
 
 
 @dataclass
@@ -175,14 +175,14 @@ def simulate(robot: Robot, ref: PlanReference, opts: TrackOptions, progress: boo
     if opts.controller not in CONTROLLERS:
         raise PdircolError(f"controller: one of {', '.join(CONTROLLERS)}, got '{opts.controller}'")
     ref = ref.held_by(robot)  # the final posture held at rest after the plan
-    if opts.feedback and opts.controller == "lqr":
-        t0 = time.perf_counter()
-        ctrl = LqrController(robot, ref, opts.gains)
-        if progress:
-            print(f"LQR gains along the plan's {len(ref.t)} samples in {time.perf_counter() - t0:.1f} s",
-                  file=sys.stderr, flush=True)  # fmt: skip
-    else:  # without feedback both are the same baseline: feed-forward and the joint PD
-        ctrl = WholeBodyController(robot, ref, opts.gains, feedback=opts.feedback)
+    t0 = time.perf_counter()
+    if opts.feedback:
+        ctrl = CONTROLLERS[opts.controller](robot, ref, opts.gains)
+    else:  # without feedback every controller is the same baseline: feed-forward and the joint PD
+        ctrl = WholeBodyController(robot, ref, opts.gains, feedback=False)
+    if progress and isinstance(ctrl, LqrController):
+        print(f"LQR gains along the plan's {len(ref.t)} samples in {time.perf_counter() - t0:.1f} s",
+              file=sys.stderr, flush=True)  # fmt: skip
     steps = FootPlacement(robot, ref.t, ref.contact) if opts.foot_placement else None
     rng = np.random.default_rng(opts.seed)
     q0 = ref.at(0.0)[0]
