@@ -37,7 +37,7 @@ BEYOND = ["pace", "bound", "pronk", "anymal_trot", "anymal_jump", "go1_trot", "g
 TERRAIN = ["trot_onto_platform", "trot_over_beam", "jump_over_gap", "hop_onto_box", "hop_down_from_box",
            "trot_onto_ramp", "trot_up_stairs", "walk_up_stairs", "trot_up_ramp",
            "anymal_step", "trot_down_ramp", "trot_side_slope", "trot_onto_turned_platform",
-           "trot_over_blocks"]
+           "trot_over_blocks", "trot_over_hills", "walk_over_rough"]
 ALL = ["walk", "trot", "trot_t1", "trot_t2", "trot_t3", *JUMPS, *BEYOND, *TERRAIN]
 
 
@@ -129,6 +129,10 @@ def _terrain_cell(terrain) -> str:
     parts += [f"ramp of {np.degrees(np.arctan(b.slope)):.0f} deg from {'xy'[b.axis]}={b.span[0]:.2f}"
               + (" (a side slope)" if b.axis else "") + turned(b) for b in terrain.boxes if b.rise]
     parts += [f"gap {g.x[1] - g.x[0]:.2f} m at x={g.x[0]:.3f}" for g in terrain.gaps]
+    if terrain.elevation is not None:
+        e = terrain.elevation
+        parts.append(f"uneven ground {100 * e.z.min():.0f}-{100 * e.z.max():.0f} cm high (elevation map, "
+                     f"{100 * e.dx:.0f} cm grid)")
     return "; ".join(parts)
 
 

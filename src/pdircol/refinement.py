@@ -15,6 +15,7 @@ import numpy as np
 from .accuracy import IntervalErrors, rollout_errors, terrain_penetration
 from .model.robot import Robot
 from .ocp.budget import mesh_too_large
+from .ocp.footholds import RELINEARIZE_TOLERANCE, relinearized
 from .ocp.mesh import refine
 from .ocp.task import Task
 from .ocp.transcription import Transcription
@@ -81,10 +82,15 @@ def solve_accurately(task: Task, robot: Robot, tr: Transcription, y0, options: d
         traj = Trajectory.from_solution(tr, res.y)
         errors = rollout_errors(traj)
         ratio = interval_ratios(task, traj, errors)
-        rounds.append(_round_record(len(rounds), tr, res, errors, ratio, split))
+        footholds, off = (relinearized(task.terrain, tr.task.footholds, tr.layout, robot, tr.split(res.y)[0])
+                          if res.converged and task.terrain.elevation is not None else (None, 0.0))  # fmt: skip
+        relinearize = off > RELINEARIZE_TOLERANCE
+        rounds.append(_round_record(len(rounds), tr, res, errors, ratio, split)
+                      | ({"foothold_off_surface_m": off} if task.terrain.elevation is not None else {}))  # fmt: skip
         if progress:
             print(_round_line(rounds[-1]), file=sys.stderr, flush=True)
-        if not res.converged or ratio.max(initial=0.0) <= 1.0 or len(rounds) > tol.max_rounds:
+        accurate = ratio.max(initial=0.0) <= 1.0
+        if not res.converged or (accurate and not relinearize) or len(rounds) > tol.max_rounds:
             break
         if time.perf_counter() >= deadline:
             if progress:
@@ -92,7 +98,10 @@ def solve_accurately(task: Task, robot: Robot, tr: Transcription, y0, options: d
                       flush=True)  # fmt: skip
             break
         t_build = time.perf_counter()
-        mesh, y_next = refine(tr.mesh, tr.layout, res.y, tr.state_rates(res.y), ratio, task.uniform_dt)
+        if accurate:  # only the footholds' planes move (uneven ground): the same mesh
+            mesh, y_next = tr.mesh, res.y
+        else:
+            mesh, y_next = refine(tr.mesh, tr.layout, res.y, tr.state_rates(res.y), ratio, task.uniform_dt)
         too_large = mesh_too_large(mesh, tr.layout.nx, tr.layout.nu)
         if too_large is not None:
             if progress:
@@ -100,7 +109,13 @@ def solve_accurately(task: Task, robot: Robot, tr: Transcription, y0, options: d
                       flush=True)  # fmt: skip
             break
         split = int(np.sum(ratio > 1.0))
-        tr_next = tr.with_mesh(mesh)
+        if relinearize:
+            tr_next = tr.with_footholds(footholds, mesh)
+            if progress:
+                print(f"pdircol: a landing foot is {off * 1e3:.2f} mm off the uneven ground: its tangent plane is "
+                      "re-taken where it landed", file=sys.stderr, flush=True)  # fmt: skip
+        else:
+            tr_next = tr.with_mesh(mesh)
         res_next = solve(tr_next, y0=y_next, options=until_deadline(REFINE_START_OPTIONS | options),
                          progress=progress, build_start=t_build)  # fmt: skip
         if res_next.interrupted is not None:

@@ -154,7 +154,7 @@ class Trajectory:
             for i in range(len(dense["t"]))
         )
         speed, drift, margin = 0.0, 0.0, np.inf
-        tilted = any(b.rise for b in self.terrain.boxes)  # cones about the surface normals (ramps)
+        tilted = self.terrain.tilted  # cones about the surface normals (ramps, uneven ground)
         P_knots = np.array([r.foot_positions(q) for q in self.q])  # (N, nfeet, 3)
         P_dense = np.array([r.foot_positions(q) for q in dense["q"]])
         touchdown = {}

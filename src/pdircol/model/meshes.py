@@ -120,6 +120,18 @@ def terrain_rgba(top: float, highest: float) -> tuple[float, float, float, float
     return tuple(min(c * f, 1.0) for c in TERRAIN_RGBA[:3]) + (TERRAIN_RGBA[3],)
 
 
+def height_surface(xs, ys, z):
+    """Triangles ``(v, f)`` of a height field ``z (ny, nx)`` over the grid ``xs (nx)``, ``ys (ny)`` (two per cell,
+    counter-clockwise seen from above)."""
+    X, Y = np.meshgrid(xs, ys)
+    v = np.stack([X.ravel(), Y.ravel(), np.asarray(z, dtype=float).ravel()], axis=1)
+    nx = len(xs)
+    i, j = np.meshgrid(np.arange(len(ys) - 1), np.arange(nx - 1), indexing="ij")
+    a = (i * nx + j).ravel()
+    b, c, d = a + 1, a + nx + 1, a + nx
+    return v, np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+
+
 def compact(v, f):
     used, inverse = np.unique(f.reshape(-1), return_inverse=True)
     return v[used], inverse.reshape(-1, 3)

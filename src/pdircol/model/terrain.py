@@ -1,6 +1,7 @@
-"""The ground the robot walks on: flat ground at z = 0 (the default), axis-aligned boxes standing on it, ramps (boxes
-whose top rises linearly along x or y) and gaps cut out of it. The one owner of the terrain's geometry for the planner,
-the checks, the simulator and the viewer.
+"""The ground the robot walks on: flat ground at z = 0 (the default) or uneven ground (an elevation map, a smooth
+surface through a grid of heights), boxes standing on z = 0, ramps (boxes whose top rises linearly along x or y) and
+gaps cut out of the ground. The one owner of the terrain's geometry for the planner, the checks, the simulator and the
+viewer.
 
 Heights are those of the foot frames (the planner's contact points): a box of ``height`` 0.15 puts a standing foot's
 contact frame at z = 0.15, as the ground puts it at 0. The height at ``(x, y)`` is the highest surface there; in a
@@ -10,7 +11,9 @@ Two views serve the NLP (paper eq. 18, 26, extended to terrain):
 
 * footholds: a stance foot stands on one *assigned* surface, inside a convex region of it (its rectangle shrunk by
   :data:`EDGE_MARGIN`, or for the ground the side of every box and gap that the foot is on), at that surface's
-  height: linear constraints;
+  height: linear constraints. On uneven ground the surface is its tangent plane at the foothold (within
+  :data:`ELEVATION_TRUST` of it), re-taken where the foot landed until it lies on the true surface (sequential
+  linearization, :func:`pdircol.ocp.footholds.relinearized`);
 * clearance: a foot in the air stays above :meth:`Terrain.clearance_height`, a smooth field that covers every box
   (the sum of smoothed box indicators times their heights: the true height on every box, up to ``SMOOTH_SHIFT``
   beyond an edge, exactly 0 on open ground), so that the derivatives IPOPT sees exist everywhere.
@@ -26,6 +29,10 @@ import numpy as np
 EDGE_MARGIN = 0.06  # m, a foothold keeps this far from the edges of its surface (boxes and gaps)
 SMOOTH_WIDTH = 0.003  # m, the edge width of the smoothed box indicator
 SMOOTH_SHIFT = 10 * SMOOTH_WIDTH  # m, how far the smoothed box reaches beyond the true edge (indicator >= 0.99995)
+# m: on uneven ground (an elevation map) a foothold stays this close to the point its surface's tangent plane is
+# taken at (the plane is off the surface by about curvature r^2 / 2 there: 3 mm at r = 5 cm on 4 cm bumps 0.8 m
+# apart); each refinement round re-takes the plane where the foot landed (pdircol.refinement)
+ELEVATION_TRUST = 0.05
 
 
 @dataclass(frozen=True)
@@ -123,6 +130,80 @@ class Gap:
             py <= self.y[1] + margin)  # fmt: skip
 
 
+def _catmull_rom(t):
+    """Weights of the four samples ``i-1 .. i+2`` around ``t`` in ``[0, 1]`` between samples ``i`` and ``i+1``
+    (Catmull-Rom cubic convolution: interpolating, C1), and their derivatives in ``t``; each ``(..., 4)``."""
+    t2, t3 = t * t, t * t * t
+    w = np.stack([-t + 2 * t2 - t3, 2 - 5 * t2 + 3 * t3, t + 4 * t2 - 3 * t3, t3 - t2], axis=-1) / 2
+    dw = np.stack([-1 + 4 * t - 3 * t2, -10 * t + 9 * t2, 1 + 8 * t - 9 * t2, 3 * t2 - 2 * t], axis=-1) / 2
+    return w, dw
+
+
+@dataclass(frozen=True, eq=False)
+class Elevation:
+    """Uneven ground: heights ``z[i, j]`` (m, >= 0) at the vertices ``(x0 + i dx, y0 + j dy)`` of a uniform grid
+    and a smooth (C1) surface through them, Catmull-Rom cubic convolution along x and y (interpolating: the surface
+    passes through every sample; its slopes are central differences of the samples). Beyond the grid every line
+    keeps its edge height. It is the ground's height (boxes stand on z = 0 as before; the higher surface wins)."""
+
+    x0: float
+    y0: float
+    dx: float
+    dy: float
+    z: np.ndarray  # (nx, ny)
+
+    @property
+    def x(self) -> tuple[float, float]:
+        return self.x0, self.x0 + self.dx * (self.z.shape[0] - 1)
+
+    @property
+    def y(self) -> tuple[float, float]:
+        return self.y0, self.y0 + self.dy * (self.z.shape[1] - 1)
+
+    @property
+    def top_max(self) -> float:
+        return float(self.z.max())
+
+    def _axis(self, p, p0, dp, n):
+        u = (np.asarray(p, dtype=float) - p0) / dp
+        inside = (u > 0) & (u < n - 1)  # beyond the grid (and on its edges) the height is constant across
+        i = np.clip(np.floor(u), 0, n - 2).astype(int)
+        t = np.clip(u - i, 0.0, 1.0)
+        w, dw = _catmull_rom(t)
+        idx = np.clip(i[..., None] + np.arange(-1, 3), 0, n - 1)  # edge samples repeated beyond the grid
+        return idx, w, np.where(inside[..., None], dw / dp, 0.0)
+
+    def height_and_gradient(self, px, py):
+        """``(h, dh/dx, dh/dy)`` at each point."""
+        px, py = np.broadcast_arrays(np.asarray(px, dtype=float), np.asarray(py, dtype=float))
+        ix, wx, dwx = self._axis(px, self.x0, self.dx, self.z.shape[0])
+        iy, wy, dwy = self._axis(py, self.y0, self.dy, self.z.shape[1])
+        Z = self.z[ix[..., :, None], iy[..., None, :]]  # (..., 4, 4)
+        h = np.einsum("...a,...ab,...b->...", wx, Z, wy)
+        return h, np.einsum("...a,...ab,...b->...", dwx, Z, wy), np.einsum("...a,...ab,...b->...", wx, Z, dwy)
+
+    def height(self, px, py) -> np.ndarray:
+        return self.height_and_gradient(px, py)[0]
+
+    def samples(self, pad: float, step: float, max_samples: int):
+        """``(x, y, z)``: the surface sampled on a uniform grid of about ``step`` over the map's extent and ``pad``
+        beyond (coarser if it would exceed ``max_samples`` points); ``z (ny, nx)``, row-major along y (MuJoCo's
+        height fields and the viewer's mesh)."""
+        (x0, x1), (y0, y1) = self.x, self.y
+        x0, x1, y0, y1 = x0 - pad, x1 + pad, y0 - pad, y1 + pad
+        step = max(step, math.sqrt((x1 - x0) * (y1 - y0) / max_samples))
+        xs = np.linspace(x0, x1, int(math.ceil((x1 - x0) / step)) + 1)
+        ys = np.linspace(y0, y1, int(math.ceil((y1 - y0) / step)) + 1)
+        return xs, ys, self.height(xs[None, :], ys[:, None])
+
+    def as_dict(self) -> dict:
+        return {"x0": self.x0, "y0": self.y0, "dx": self.dx, "dy": self.dy, "z": self.z.tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Elevation:
+        return cls(float(d["x0"]), float(d["y0"]), float(d["dx"]), float(d["dy"]), np.asarray(d["z"], dtype=float))
+
+
 @dataclass(frozen=True)
 class Region:
     """Where a stance foot may stand: ``x``, ``y`` bounds (a rectangle, possibly unbounded, in the frame turned by
@@ -192,6 +273,7 @@ class Terrain:
     boxes: tuple[Box, ...] = field(default_factory=tuple)
     gaps: tuple[Gap, ...] = field(default_factory=tuple)
     friction: float | None = None
+    elevation: Elevation | None = None  # uneven ground (a smooth height map); None: the ground is z = 0
 
     # friction -------------------------------------------------------------------------------------
     def friction_of(self, surface: int | None, default: float | None) -> float | None:
@@ -217,12 +299,25 @@ class Terrain:
     @property
     def top_max(self) -> float:
         """The highest top of any surface (m; 0 for the ground alone)."""
-        return max([0.0] + [b.top_max for b in self.boxes])
+        return max([0.0] + [b.top_max for b in self.boxes]
+                   + ([self.elevation.top_max] if self.elevation is not None else []))  # fmt: skip
 
     @property
     def flat(self) -> bool:
         """Flat ground everywhere (the planner then builds exactly its flat-ground problem)."""
-        return self.ground and not self.boxes and not self.gaps
+        return self.ground and not self.boxes and not self.gaps and self.elevation is None
+
+    @property
+    def tilted(self) -> bool:
+        """Some surface is not level (a ramp, or uneven ground): friction cones about its normals."""
+        return self.elevation is not None or any(b.rise for b in self.boxes)
+
+    def ground_height(self, px, py):
+        """The ground's height (0, or the elevation's) and its gradient: ``(h, dh/dx, dh/dy)``."""
+        if self.elevation is None:
+            z = np.zeros(np.broadcast_shapes(np.shape(px), np.shape(py)))
+            return z, z, z
+        return self.elevation.height_and_gradient(px, py)
 
     # the true terrain -----------------------------------------------------------------------------
     def surface(self, px: float, py: float) -> int | None:
@@ -238,25 +333,36 @@ class Terrain:
     def height(self, px, py) -> np.ndarray:
         """The height of the highest surface at each point (-inf where there is none)."""
         px, py = np.broadcast_arrays(np.asarray(px, dtype=float), np.asarray(py, dtype=float))
-        h = np.full(px.shape, 0.0 if self.ground else -np.inf)
+        h = self.ground_height(px, py)[0] if self.ground else np.full(px.shape, -np.inf)
         for g in self.gaps if self.ground else ():
             h = np.where(g.contains(px, py), -np.inf, h)
+        if self.elevation is not None:  # a box's top where the box is (as surface() has it), even below the ground
+            top = np.full(px.shape, -np.inf)
+            for b in self.boxes:
+                top = np.where(b.contains(px, py), np.maximum(top, b.top(px, py)), top)
+            return np.where(np.isfinite(top), top, h)
         for b in self.boxes:
             h = np.where(b.contains(px, py), np.maximum(h, b.top(px, py)), h)
         return h
 
     def surface_height(self, surface: int, px: float = 0.0, py: float = 0.0) -> float:
-        return 0.0 if surface == -1 else float(self.boxes[surface].top(px, py))
+        return float(self.ground_height(px, py)[0]) if surface == -1 else float(self.boxes[surface].top(px, py))
 
-    def surface_gradient(self, surface: int | None) -> tuple[float, float]:
-        """``(dz/dx, dz/dy)`` of ``surface`` (a box's index; -1 the ground, None no surface: level)."""
-        return self.boxes[surface].gradient if surface is not None and surface >= 0 else (0.0, 0.0)
+    def surface_gradient(self, surface: int | None, px: float = 0.0, py: float = 0.0) -> tuple[float, float]:
+        """``(dz/dx, dz/dy)`` of ``surface`` at ``(px, py)`` (a box's index; -1 the ground, None no surface:
+        level)."""
+        if surface is not None and surface >= 0:
+            return self.boxes[surface].gradient
+        if surface == -1 and self.elevation is not None:
+            _, gx, gy = self.elevation.height_and_gradient(px, py)
+            return float(gx), float(gy)
+        return 0.0, 0.0
 
     def surface_frame(self, px, py) -> np.ndarray:
         """``(..., 3, 3)`` rotations whose third column is the normal of the surface at each point (world z on the
         ground, boxes and gaps; tilted on ramps), the first the uphill tangent."""
         px, py = np.broadcast_arrays(np.asarray(px, dtype=float), np.asarray(py, dtype=float))
-        sx, sy = np.zeros(px.shape), np.zeros(px.shape)
+        _, sx, sy = (np.array(a, dtype=float) for a in self.ground_height(px, py))
         best = np.full(px.shape, -np.inf)
         for b in self.boxes:
             inside = b.contains(px, py) & (b.top(px, py) > best)
@@ -303,7 +409,14 @@ class Terrain:
                 y_hi = min(y_hi, value)
             else:
                 y_lo = max(y_lo, value)
-        return Region((x_lo, x_hi), (y_lo, y_hi), 0.0, -1, yaw=yaw, centre=centre)
+        if self.elevation is None:
+            return Region((x_lo, x_hi), (y_lo, y_hi), 0.0, -1, yaw=yaw, centre=centre)
+        # uneven ground: its tangent plane at the point, within ELEVATION_TRUST of it (re-linearized at the
+        # foothold the solve found until the foot is on the true surface: pdircol.refinement)
+        h, sx, sy = (float(a) for a in self.elevation.height_and_gradient(px, py))
+        r = ELEVATION_TRUST
+        return Region((max(x_lo, ux - r), min(x_hi, ux + r)), (max(y_lo, uy - r), min(y_hi, uy + r)), h, -1, sx,
+                      float(px), sy, float(py), yaw, centre)  # fmt: skip
 
     def _ground_frame(self, px: float, py: float) -> tuple[float, tuple[float, float]]:
         """``(yaw, centre)`` of the frame the ground's region at ``(px, py)`` is a rectangle in (:meth:`region`)."""
@@ -369,11 +482,12 @@ class Terrain:
         ``h = sum_i H_i b_i(x, y)`` with ``b_i`` the product of four logistic edges of box ``i``, shifted
         :data:`SMOOTH_SHIFT` outwards (so that ``b_i >= 0.9998`` on the box). Exact on open ground (0) and on an
         isolated box; where the smoothed edges of two boxes overlap (within ``SMOOTH_SHIFT`` of a shared edge) it
-        is their sum: more clearance, never less. Gaps do not lower it: feet do not dip into gaps.
+        is their sum: more clearance, never less. Gaps do not lower it: feet do not dip into gaps. Uneven ground adds
+        its own (smooth) height.
         """
         px, py = np.asarray(px, dtype=float), np.asarray(py, dtype=float)
         w, sh = SMOOTH_WIDTH, SMOOTH_SHIFT
-        terms, dterms_x, dterms_y = [np.zeros(px.shape)], [np.zeros(px.shape)], [np.zeros(px.shape)]
+        terms, dterms_x, dterms_y = ([np.array(a, dtype=float)] for a in self.ground_height(px, py))
         for b in self.boxes:
             ux, uy = b.local(px, py)  # in the box's frame; the gradient turned back to the world's below
             ex = [_sigmoid((ux - b.x[0] + sh) / w), _sigmoid((b.x[1] + sh - ux) / w)]
@@ -408,7 +522,7 @@ class Terrain:
                                  b.axis, b.yaw))  # fmt: skip
             else:
                 boxes.append(Box(x, y, b.height, 0.0, b.friction, b.axis, b.yaw))
-        return Terrain(self.ground, tuple(boxes), self.gaps, self.friction)
+        return Terrain(self.ground, tuple(boxes), self.gaps, self.friction, self.elevation)
 
     # files ----------------------------------------------------------------------------------------
     def as_dict(self) -> dict:
@@ -426,6 +540,8 @@ class Terrain:
                "ramps": [{"x": list(b.x), "y": list(b.y), "z": [b.height, b.height + b.rise]}
                          | ({"along": "y"} if b.axis else {}) | yaw(b) | mu(b) for b in self.boxes if b.rise],
                "gaps": [{"x": list(g.x), "y": list(g.y)} for g in self.gaps]}  # fmt: skip
+        if self.elevation is not None:  # the grid itself (the plan file does not depend on the map's file)
+            out["elevation"] = self.elevation.as_dict()
         return out | mu(self)
 
     @classmethod
@@ -440,8 +556,9 @@ class Terrain:
                  for b in d.get("boxes", [])]  # fmt: skip
         boxes += [Box(tuple(r["x"]), tuple(r["y"]), float(r["z"][0]), float(r["z"][1] - r["z"][0]), mu(r),
                       1 if r.get("along", "x") == "y" else 0, yaw(r)) for r in d.get("ramps", [])]  # fmt: skip
+        elevation = Elevation.from_dict(d["elevation"]) if d.get("elevation") else None
         return cls(bool(d.get("ground", True)), tuple(boxes),
-                   tuple(Gap(tuple(g["x"]), tuple(g["y"])) for g in d.get("gaps", [])), mu(d))  # fmt: skip
+                   tuple(Gap(tuple(g["x"]), tuple(g["y"])) for g in d.get("gaps", [])), mu(d), elevation)  # fmt: skip
 
 
 FLAT = Terrain()

@@ -16,6 +16,7 @@ import pinocchio as pin
 
 from ..errors import TaskError
 from ..model.coordinates import from_pinocchio, to_pinocchio
+from ..model.posture import inverse_kinematics
 from ..model.terrain import EDGE_MARGIN, Region, Terrain
 from .layout import Layout
 
@@ -48,10 +49,35 @@ def start_pose(task, robot) -> np.ndarray:
         s[5] += math.radians(task.start[2])
     if not task.terrain.flat:
         plane = plane_under(task.terrain, robot, s)
+        if isinstance(plane, str) and task.terrain.elevation is not None and "different heights" in plane:
+            return onto_uneven_ground(task.terrain, robot, s)
         if isinstance(plane, str):
             raise TaskError("terrain", f"the robot starts standing, but {plane}; move the terrain or [start]")
         s = onto_plane(task.terrain, robot, s, *plane)
     return s
+
+
+def onto_uneven_ground(terrain: Terrain, robot, s: np.ndarray) -> np.ndarray:
+    """The level standing pose ``s`` on uneven ground: the base raised and tilted with the plane that fits the
+    surface under the feet best (least squares), each leg reaching down or up to the surface (inverse kinematics).
+    A :class:`TaskError` if a leg cannot."""
+    P = robot.foot_positions(to_pinocchio(s))
+    h = terrain.height(P[:, 0], P[:, 1])
+    (offset, slope, slope_y), *_ = np.linalg.lstsq(np.c_[np.ones(len(P)), P[:, :2]], h, rcond=None)
+    out = onto_plane(terrain, robot, s, float(offset), float(slope), float(slope_y), check=False)
+    joints = out[6:]
+    for _ in range(3):  # the feet move sideways a little as they reach: their targets follow
+        P = robot.foot_positions(to_pinocchio(np.concatenate([out[:6], joints])))
+        targets = np.c_[P[:, :2], terrain.height(P[:, 0], P[:, 1])]
+        joints = inverse_kinematics(robot, out[:6], targets, joints)
+    out[6:] = joints
+    P = robot.foot_positions(to_pinocchio(out))
+    off = np.abs(P[:, 2] - terrain.height(P[:, 0], P[:, 1]))
+    if not np.all(off < 1e-5):
+        j = int(np.argmax(np.nan_to_num(off, nan=np.inf)))
+        raise TaskError("terrain", f"the robot starts standing on uneven ground, but {robot.feet[j]} cannot reach "
+                        f"it (x={P[j, 0]:.2f}, y={P[j, 1]:.2f}, {off[j] * 1e3:.1f} mm off); move [start]")
+    return out
 
 
 def surface_plane(terrain: Terrain, x: float, y: float) -> tuple[float, float, float] | None:
@@ -60,7 +86,7 @@ def surface_plane(terrain: Terrain, x: float, y: float) -> tuple[float, float, f
     i = terrain.surface(float(x), float(y))
     if i is None:
         return None
-    sx, sy = terrain.surface_gradient(i)
+    sx, sy = terrain.surface_gradient(i, float(x), float(y))
     h = terrain.surface_height(i, float(x), float(y))
     return round(h - sx * float(x) - sy * float(y), 12), round(sx, 12), round(sy, 12)
 
@@ -122,11 +148,12 @@ def placement_error(terrain: Terrain, feet: np.ndarray, origin: np.ndarray, iter
     return np.where(np.all(np.isfinite(h), axis=1), err, np.inf)
 
 
-def onto_plane(terrain: Terrain, robot, s: np.ndarray, offset: float, slope: float, slope_y: float = 0.0):
+def onto_plane(terrain: Terrain, robot, s: np.ndarray, offset: float, slope: float, slope_y: float = 0.0,
+               check: bool = True):  # fmt: skip
     """The level standing pose ``s`` raised onto the plane ``z = offset + slope x + slope_y y`` and, on a ramp,
     tilted with it (joints unchanged, the base over the same x, y: its feet move along the plane, by
     ``h sin(angle)`` uphill). A :class:`TaskError` if a tilted foot leaves the plane's surface (the robot straddles
-    a ramp's edge)."""
+    a ramp's edge), unless not ``check``."""
     out = s.copy()
     if not (slope or slope_y):
         if offset:
@@ -140,6 +167,8 @@ def onto_plane(terrain: Terrain, robot, s: np.ndarray, offset: float, slope: flo
     p = c + turn @ (s[:3] - c)  # about the feet's centre, then back over the requested x, y (along the plane)
     out[2] = p[2] + offset + slope * (c[0] + s[0] - p[0]) + slope_y * (c[1] + s[1] - p[1]) - c[2]
     out[3:6] = rpy
+    if not check:
+        return out
     P = robot.foot_positions(to_pinocchio(out))
     off = np.abs(P[:, 2] - terrain.height(P[:, 0], P[:, 1]))
     if not np.all(off < 1e-9):
@@ -239,7 +268,7 @@ def assign(terrain: Terrain, contacts, feet, holds: dict) -> dict:
         if p0 == 0:
             s = terrain.surface(x, y)
             h = terrain.surface_height(s, x, y) if s is not None else 0.0
-            sx, sy = terrain.surface_gradient(s)
+            sx, sy = terrain.surface_gradient(s, x, y)
             region = Region((x, x), (y, y), h, -1 if s is None else s, sx, x, sy, y)
         if region is None or region.x[0] > region.x[1] or region.y[0] > region.y[1]:
             raise TaskError("terrain", f"no foothold for {feet[j]} near x={x:.2f}, y={y:.2f} in phase {p0} "
@@ -314,3 +343,27 @@ def footholds_report(task, feet) -> list[dict]:
              "friction": task.terrain.friction_of(r.surface, task.friction)}
             | ({"yaw_deg": math.degrees(r.yaw), "centre": list(r.centre)} if r.yaw else {})
             for (j, p0), r in sorted(task.footholds.items())]  # fmt: skip
+
+
+RELINEARIZE_TOLERANCE = 2e-4  # m: on uneven ground, a landing foot farther than this from the true surface (off its
+# tangent plane's point) has its plane re-taken where it landed and the plan re-solved (pdircol.refinement)
+
+
+def relinearized(terrain: Terrain, footholds: dict, layout: Layout, robot, S: np.ndarray) -> tuple[dict, float]:
+    """On uneven ground (:class:`~pdircol.model.terrain.Elevation`): the footholds with the region of every landing
+    whose foot, at the knots ``S`` (optimizer coordinates), is more than :data:`RELINEARIZE_TOLERANCE` off the true
+    surface re-taken there (the tangent plane at the foot; sequential linearization of the foothold constraint).
+    Returns ``(footholds, worst distance from the surface before)``."""
+    out, worst = dict(footholds), 0.0
+    if terrain.elevation is None:
+        return out, worst
+    for (j, p0), r in footholds.items():
+        if p0 == 0 or r.surface != -1:  # the start is where the robot stands; boxes and ramps are planes
+            continue
+        x, y, z = robot.foot_positions(to_pinocchio(S[layout.phase_knots[p0 - 1][-1]]))[j]
+        off = abs(float(terrain.height(x, y)) - float(r.height_at(x, y)))
+        worst = max(worst, off)
+        new = terrain.region(float(x), float(y)) if off > RELINEARIZE_TOLERANCE else None
+        if new is not None and new.surface == -1 and new.x[0] <= new.x[1] and new.y[0] <= new.y[1]:
+            out[(j, p0)] = new
+    return out, worst

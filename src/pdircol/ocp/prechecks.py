@@ -74,7 +74,7 @@ def _final_level(task: Task) -> float | None:
     None. The final joints are the standing ones, so the final base pose is then the standing pose on it."""
     t = task.terrain
     levels = ({0.0} if t.ground else set()) | {b.height for b in t.boxes}
-    if sum(task.contacts[-1]) < 3 or len(levels) != 1 or any(b.rise for b in t.boxes):
+    if sum(task.contacts[-1]) < 3 or len(levels) != 1 or t.tilted:
         return None
     return levels.pop()
 
@@ -152,7 +152,7 @@ def check_friction_reach(task: Task, robot: Robot) -> None:
     centre of mass moves ``|dc_xy| <= mu (g T^2 / 2 + dc_z) + n eps T / M``; the base is within the start's and the
     standing pose's CoM offsets of it (the final joints are the standing ones). ``T``: the task's total-time bound, or
     the first mesh's longest duration times what refinement may add (``1.25`` per round)."""
-    if not ({"x", "y"} & set(task.goal)) or any(b.rise for b in task.terrain.boxes) or task.final_joints != "standing":
+    if not ({"x", "y"} & set(task.goal)) or task.terrain.tilted or task.final_joints != "standing":
         return  # (the final base's offset from the CoM is the standing pose's only with its joints)
     mesh = Mesh.from_task(task)
     T = min(task.total_time[1], float(mesh.dt_hi.sum()) * PIECE_STEP_SLACK ** task.accuracy.max_rounds)

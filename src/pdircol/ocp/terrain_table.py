@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import TaskError
-from ..model.terrain import FLAT, Box, Gap, Terrain
+from ..model.terrain import FLAT, Box, Elevation, Gap, Terrain
 from .fields import bounds, check_keys, flag, num
 
 INF = math.inf
@@ -91,22 +91,31 @@ def _merged(mask: np.ndarray, value: np.ndarray) -> list[tuple[int, int, int, in
     return out
 
 
-def height_map_blocks(file: str, f: str = "terrain.height_map") -> tuple[list[Box], list[Gap]]:
-    """A grid of cells from an npz file: ``x`` (nx + 1) and ``y`` (ny + 1) cell edges (m, increasing) and ``z``
-    (nx, ny) the height of each cell's top (m; 0: the ground, NaN: a hole). Each cell is a block at its height
-    (piecewise constant terrain: steps, stepping stones, rubble), equal neighbours merged into one box; holes become
-    gaps."""
+MAX_ELEVATION_SAMPLES = 40_000  # vertices of an elevation grid (each query reads 16 of them; MuJoCo gets it finer)
+
+
+def _read_grid(file: str, f: str, limit: int, what: str) -> dict:
+    """Arrays ``x``, ``y``, ``z`` of an npz file (float), its size checked from the headers first."""
     try:
         shapes = _npz_shapes(file)
-        cells = int(np.prod(shapes.get("z", ())))
-        if cells > MAX_HEIGHT_MAP_CELLS:
-            raise TaskError(f, f"'{file}' has {cells} cells; at most {MAX_HEIGHT_MAP_CELLS} (a coarser grid)")
+        n = int(np.prod(shapes.get("z", ())))
+        if n > limit:
+            raise TaskError(f, f"'{file}' has {n} {what}; at most {limit} (a coarser grid)")
         with np.load(file, allow_pickle=False) as data:
             arrays = {k: np.asarray(data[k], dtype=float) for k in ("x", "y", "z") if k in data}
     except FileNotFoundError:
         raise TaskError(f, f"no height map at '{file}' (a path relative to the task file)") from None
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
         raise TaskError(f, f"'{file}' is not a readable npz file ({str(exc).splitlines()[0][:80]})") from None
+    return arrays
+
+
+def height_map_blocks(file: str, f: str = "terrain.height_map") -> tuple[list[Box], list[Gap]]:
+    """A grid of cells from an npz file: ``x`` (nx + 1) and ``y`` (ny + 1) cell edges (m, increasing) and ``z``
+    (nx, ny) the height of each cell's top (m; 0: the ground, NaN: a hole). Each cell is a block at its height
+    (piecewise constant terrain: steps, stepping stones, rubble), equal neighbours merged into one box; holes become
+    gaps."""
+    arrays = _read_grid(file, f, MAX_HEIGHT_MAP_CELLS, "cells")
     missing = [k for k in ("x", "y", "z") if k not in arrays]
     if missing:
         raise TaskError(f, f"'{file}' has no {', '.join(missing)}: give x (nx+1 cell edges), y (ny+1) and z (nx, ny)")
@@ -128,16 +137,46 @@ def height_map_blocks(file: str, f: str = "terrain.height_map") -> tuple[list[Bo
     return boxes, gaps
 
 
+def elevation_map(file: str, f: str = "terrain.elevation") -> Elevation:
+    """Uneven ground from an npz file: ``x`` (nx) and ``y`` (ny) the vertices of a uniform grid (m, increasing by a
+    constant step), ``z`` (nx, ny) the ground's height at each (m, >= 0); a smooth surface through them
+    (:class:`~pdircol.model.terrain.Elevation`)."""
+    arrays = _read_grid(file, f, MAX_ELEVATION_SAMPLES, "samples")
+    missing = [k for k in ("x", "y", "z") if k not in arrays]
+    if missing:
+        raise TaskError(f, f"'{file}' has no {', '.join(missing)}: give x (nx vertices), y (ny) and z (nx, ny)")
+    x, y, z = arrays["x"], arrays["y"], arrays["z"]
+    if x.ndim != 1 or y.ndim != 1 or len(x) < 2 or len(y) < 2 or z.shape != (len(x), len(y)):
+        raise TaskError(f, f"z has shape {z.shape}; with {len(x)} x and {len(y)} y vertices (at least 2 each) it "
+                        f"must be ({len(x)}, {len(y)})")  # fmt: skip
+    for name, a in (("x", x), ("y", y)):
+        step = np.diff(a)
+        if not (np.all(np.isfinite(a)) and np.all(step > 0) and np.ptp(step) <= 1e-9 * max(abs(step[0]), 1.0)):
+            raise TaskError(f, f"the vertices {name} must be finite and evenly spaced, increasing")
+    if not np.all(np.isfinite(z)) or np.any(z < 0):
+        raise TaskError(f, "heights z must be finite and >= 0 (m; gaps go in [terrain] gaps)")
+    return Elevation(float(x[0]), float(y[0]), float(x[1] - x[0]), float(y[1] - y[0]), z.copy())
+
+
+def _map_file(table: dict, key: str, example: str, path: str | None) -> str:
+    """The npz file ``table[key]`` names, relative to the task file at ``path``."""
+    file = table[key]
+    if not isinstance(file, str) or not file:
+        raise TaskError(f"terrain.{key}", f'give the path of an npz grid, e.g. {key} = "{example}"')
+    return str(Path(path).parent / file) if path and not Path(file).is_absolute() else file
+
+
 def parse_terrain(table: dict, path: str | None = None) -> Terrain:
     """``[terrain]``: ``ground`` (bool), ``boxes`` (``x``, ``y``, ``height``), ``ramps`` (``x``, ``y``, ``z``: the
     top's height at both ends of ``along``, ``"x"`` (default) or ``"y"``), ``gaps`` (``x``, ``y``) and
     ``friction``, for the whole terrain and per box or ramp (the task's ``limits.friction`` where none is given).
     Boxes and ramps take ``yaw_deg``: turned about z through their centre (``x``, ``y`` and ``along`` are then in
     their own frame). ``height_map``: an npz grid of blocks (:func:`height_map_blocks`), its path relative to the
-    task file at ``path``."""
+    task file at ``path``; ``elevation``: an npz grid of the ground's heights, a smooth surface through them
+    (:func:`elevation_map`)."""
     if not table:
         return FLAT
-    check_keys(table, ("ground", "boxes", "ramps", "gaps", "friction", "height_map"), "terrain")
+    check_keys(table, ("ground", "boxes", "ramps", "gaps", "friction", "height_map", "elevation"), "terrain")
     ground = flag(table.get("ground", True), "terrain.ground")
     boxes = []
     for i, e in enumerate(_entries(table, "boxes")):
@@ -153,12 +192,7 @@ def parse_terrain(table: dict, path: str | None = None) -> Terrain:
     names = [f"boxes[{i}]" for i in range(len(boxes))]
     map_gaps = []
     if "height_map" in table:
-        file = table["height_map"]
-        if not isinstance(file, str) or not file:
-            raise TaskError("terrain.height_map", 'give the path of an npz grid, e.g. height_map = "stones.npz"')
-        if path and not Path(file).is_absolute():
-            file = str(Path(path).parent / file)
-        cells, map_gaps = height_map_blocks(file)
+        cells, map_gaps = height_map_blocks(_map_file(table, "height_map", "stones.npz", path))
         boxes += cells
         names += [f"height_map block {i}" for i in range(len(cells))]
     for i, e in enumerate(_entries(table, "ramps")):
@@ -190,4 +224,20 @@ def parse_terrain(table: dict, path: str | None = None) -> Terrain:
         f = f"terrain.gaps[{i}]"
         check_keys(e, ("x", "y"), f)
         gaps.append(Gap(bounds(e.get("x"), f"{f}.x", False), bounds(e.get("y", [-INF, INF]), f"{f}.y", False)))
-    return Terrain(ground, tuple(boxes), tuple(gaps + map_gaps), _friction(table, "terrain"))
+    elevation = None
+    if "elevation" in table:
+        elevation = elevation_map(_map_file(table, "elevation", "hills.npz", path))
+        if not ground:
+            raise TaskError("terrain.elevation", "is the ground's shape; it needs ground = true")
+        if gaps or map_gaps:
+            raise TaskError("terrain.gaps", "not with an elevation map (the simulator's height field has no holes); "
+                            "drop the gaps or the elevation")  # fmt: skip
+        for name, b in zip(names, boxes, strict=True):
+            n = max(2, int(np.ceil(max(b.x[1] - b.x[0], b.y[1] - b.y[0]) / (elevation.dx / 2))) + 1)
+            ux, uy = np.meshgrid(np.linspace(*b.x, n), np.linspace(*b.y, n))
+            px, py = b.world(ux, uy)
+            under = float(np.max(elevation.height(px, py)))
+            if under > float(np.min(b.top(px, py))) + 1e-9:
+                raise TaskError(f"terrain.{name}", f"its top is below the elevation map under it (up to {under:.3f} m "
+                                "there); raise it or lower the map")  # fmt: skip
+    return Terrain(ground, tuple(boxes), tuple(gaps + map_gaps), _friction(table, "terrain"), elevation)

@@ -76,6 +76,13 @@ class Transcription:
         """The same problem (task, robot, user constraints and costs) on another mesh."""
         return Transcription(self.task, self.robot, mesh, self.user_constraints, self.user_costs)
 
+    def with_footholds(self, footholds: dict, mesh: Mesh | None = None) -> Transcription:
+        """The same problem with other foothold regions (:mod:`pdircol.ocp.footholds`), on ``mesh`` (default its
+        own)."""
+        task = dataclasses.replace(self.task, footholds=footholds)
+        return Transcription(task, self.robot, self.mesh if mesh is None else mesh, self.user_constraints,
+                             self.user_costs)  # fmt: skip
+
     def split(self, y):
         """Views ``S, V, U, DT`` of ``y`` (:meth:`Layout.split`)."""
         return self.layout.split(y)

@@ -284,6 +284,9 @@ def _add_floor(spec, floor_z: float, contact: dict, terrain: Terrain = FLAT) -> 
                                     size=[(x[1] - x[0]) / 2, (y[1] - y[0]) / 2, _TILE_DEPTH / 2],
                                     pos=[(x[0] + x[1]) / 2, (y[0] + y[1]) / 2, floor_z - _TILE_DEPTH / 2],
                                     rgba=np.array([0.8, 0.8, 0.8, 1.0]), **world(-1))  # fmt: skip
+    if terrain.elevation is not None:
+        _add_elevation(spec, terrain.elevation, floor_z, world(-1))
+
     def colour(b):
         return meshes.terrain_rgba(b.top_max, terrain.top_max)
 
@@ -301,6 +304,19 @@ def _add_floor(spec, floor_z: float, contact: dict, terrain: Terrain = FLAT) -> 
                                 pos=[(b.x[0] + b.x[1]) / 2, (b.y[0] + b.y[1]) / 2, floor_z + b.height / 2],
                                 quat=[np.cos(b.yaw / 2), 0.0, 0.0, np.sin(b.yaw / 2)],
                                 rgba=np.array(colour(b)), **world(i))  # fmt: skip
+
+
+def _add_elevation(spec, elevation, floor_z: float, params: dict) -> None:
+    """Uneven ground as a MuJoCo height field (its triangles within ~0.1 mm of the smooth surface at 1 cm), on the
+    floor. MuJoCo scales the samples to [0, 1] itself: they are given so, and the geom placed at the lowest."""
+    xs, ys, z = elevation.samples(pad=1.0, step=0.01, max_samples=400_000)  # beyond the grid: its edges continued
+    lo, span = float(z.min()), max(float(np.ptp(z)), 1e-6)
+    spec.add_hfield(name="terrain_elevation", size=[(xs[-1] - xs[0]) / 2, (ys[-1] - ys[0]) / 2, span, 0.05],
+                    nrow=len(ys), ncol=len(xs), userdata=((z - lo) / span).ravel().tolist())  # fmt: skip
+    spec.worldbody.add_geom(name="terrain_elevation", type=mujoco.mjtGeom.mjGEOM_HFIELD,
+                            hfieldname="terrain_elevation", pos=[(xs[0] + xs[-1]) / 2, (ys[0] + ys[-1]) / 2,
+                                                                 floor_z + lo],
+                            rgba=np.array(meshes.terrain_rgba(0.0, 1.0)), **params)  # fmt: skip
 
 
 def _ground_tiles(terrain: Terrain, extent: float = _GROUND_EXTENT):

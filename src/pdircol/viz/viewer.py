@@ -243,6 +243,12 @@ def write_viewer(run_dir, fps: float = 50, max_triangles: int = 60000) -> Path:
             colour = meshes.terrain_rgba(b.top_max, plan.terrain.top_max)
             instances.append({"mesh": _add_mesh(mesh_list, *ramp), "color": list(colour), "group": "terrain"})
             blocks.append((_affine(np.eye(3), np.zeros(3)), colour))
+    if plan.terrain.elevation is not None:  # uneven ground: its surface (2 cm triangles at most 20000 vertices)
+        xs, ys, z = plan.terrain.elevation.samples(pad=0.0, step=0.02, max_samples=20_000)
+        colour = meshes.terrain_rgba(0.0, 1.0)
+        instances.append({"mesh": _add_mesh(mesh_list, *meshes.height_surface(xs, ys, z)), "color": list(colour),
+                          "group": "terrain"})  # fmt: skip
+        blocks.append((_affine(np.eye(3), np.zeros(3)), colour))
     frames, base, near, (lo, hi) = _placements(robot, vm, geoms, copies, times, t_plan, contact, forces,
                                                len(instances))  # fmt: skip
     for i, (placement, _) in enumerate(blocks):

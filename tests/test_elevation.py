@@ -1,0 +1,169 @@
+"""Uneven ground (an elevation map): the smooth surface, its parsing, the MuJoCo height field, a plan over it."""
+
+import math
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+from pdircol.errors import TaskError
+from pdircol.model.coordinates import to_pinocchio
+from pdircol.model.terrain import ELEVATION_TRUST, Elevation, Terrain
+from pdircol.ocp.footholds import RELINEARIZE_TOLERANCE, start_pose
+from pdircol.ocp.task import load_task, parse_task
+from pdircol.ocp.terrain_table import parse_terrain
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _bumps(x, y):
+    return 0.04 + 0.03 * np.sin(3.0 * x + 0.5) * np.cos(2.0 * y)
+
+
+def _map(dx=0.05):
+    x, y = np.arange(-1.0, 2.0 + 1e-9, dx), np.arange(-1.0, 1.0 + 1e-9, dx)
+    return x, y, _bumps(x[:, None], y[None, :])
+
+
+def _elevation():
+    x, y, z = _map()
+    return Elevation(float(x[0]), float(y[0]), 0.05, 0.05, z)
+
+
+def test_the_surface_passes_through_the_samples_with_exact_slopes_and_is_c1():
+    e = _elevation()
+    x, y, z = _map()
+    X, Y = np.meshgrid(x, y, indexing="ij")
+    np.testing.assert_allclose(e.height(X, Y), z, atol=1e-15)
+    p = np.random.default_rng(0).uniform([-0.9, -0.9], [1.9, 0.9], (500, 2))
+    h, gx, gy = e.height_and_gradient(p[:, 0], p[:, 1])
+    assert np.max(np.abs(h - _bumps(p[:, 0], p[:, 1]))) < 1e-4  # a cubic through 5 cm samples of 3 cm bumps
+    d = 1e-6
+    np.testing.assert_allclose(gx, (e.height(p[:, 0] + d, p[:, 1]) - e.height(p[:, 0] - d, p[:, 1])) / (2 * d),
+                               atol=1e-8)  # fmt: skip
+    np.testing.assert_allclose(gy, (e.height(p[:, 0], p[:, 1] + d) - e.height(p[:, 0], p[:, 1] - d)) / (2 * d),
+                               atol=1e-8)  # fmt: skip
+    # across a cell edge the slope is continuous (C1), not only the height
+    for edge in (0.35, 0.4, 1.0):
+        left, right = (e.height_and_gradient(edge + s, 0.13)[1] for s in (-1e-10, 1e-10))
+        assert abs(left - right) < 1e-8
+    # beyond the grid each line keeps its edge height: level across, no slope
+    h_out, gx_out, _ = e.height_and_gradient(5.0, 0.3)
+    assert h_out == pytest.approx(float(e.height(2.0, 0.3)), abs=1e-15) and gx_out == 0.0
+
+
+def test_uneven_ground_is_the_ground_its_normals_footholds_and_clearance():
+    e = _elevation()
+    t = Terrain(elevation=e)
+    assert not t.flat and t.tilted and t.top_max == pytest.approx(float(e.z.max()))
+    px, py = 0.37, -0.21
+    h, gx, gy = (float(a) for a in e.height_and_gradient(px, py))
+    assert float(t.height(px, py)) == h and t.surface(px, py) == -1
+    n = t.surface_frame(px, py)[:, 2]
+    np.testing.assert_allclose(n, np.array([-gx, -gy, 1.0]) / math.sqrt(1 + gx * gx + gy * gy), atol=1e-15)
+    # the foothold region: the tangent plane at the point, within ELEVATION_TRUST of it
+    r = t.region(px, py)
+    assert r.surface == -1 and r.height_at(px, py) == pytest.approx(h, abs=1e-15)
+    assert (r.slope, r.slope_y) == (gx, gy)
+    assert r.x == (px - ELEVATION_TRUST, px + ELEVATION_TRUST) and r.y == (py - ELEVATION_TRUST, py + ELEVATION_TRUST)
+    # off the point the plane leaves the surface by about curvature d^2 / 2 (here up to 0.3 mm at 1 cm)
+    assert abs(r.height_at(px + 0.01, py) - float(t.height(px + 0.01, py))) < 5e-4
+    # the swing feet's clearance field is the surface itself on open uneven ground, with its gradient
+    ch, cx, cy = t.clearance_height(np.array([px]), np.array([py]))
+    assert (float(ch[0]), float(cx[0]), float(cy[0])) == pytest.approx((h, gx, gy), abs=1e-15)
+    # the plan file keeps the grid itself
+    back = Terrain.from_dict(t.as_dict())
+    assert back.elevation is not None and float(back.height(px, py)) == h
+
+
+def _write_map(path, **arrays):
+    np.savez(path, **arrays)
+    return str(path)
+
+
+def test_bad_elevation_maps_name_the_field(tmp_path):
+    x, y, z = _map()
+    cases = {
+        "uneven": dict(x=np.r_[x[:-1], x[-1] + 0.01], y=y, z=z),
+        "negative": dict(x=x, y=y, z=z - 1.0),
+        "shape": dict(x=x, y=y, z=z[:-1]),
+        "nan": dict(x=x, y=y, z=np.where(z > 0.06, np.nan, z)),
+        "missing": dict(x=x, z=z),
+    }
+    for name, arrays in cases.items():
+        f = _write_map(tmp_path / f"{name}.npz", **arrays)
+        with pytest.raises(TaskError) as e:
+            parse_terrain({"elevation": f})
+        assert e.value.field == "terrain.elevation", name
+    f = _write_map(tmp_path / "ok.npz", x=x, y=y, z=z)
+    (tmp_path / "junk.npz").write_text("not a zip")
+    for table, field in [({"elevation": str(tmp_path / "junk.npz")}, "terrain.elevation"),
+                         ({"elevation": str(tmp_path / "none.npz")}, "terrain.elevation"),
+                         ({"elevation": 3}, "terrain.elevation"),
+                         ({"elevation": f, "ground": False}, "terrain.elevation"),
+                         ({"elevation": f, "gaps": [{"x": [0.3, 0.5]}]}, "terrain.gaps"),
+                         ({"elevation": f, "boxes": [{"x": [0.3, 0.6], "y": [-1, 1], "height": 0.05}]},
+                          "terrain.boxes[0]")]:  # fmt: skip
+        with pytest.raises(TaskError) as e:
+            parse_terrain(table)
+        assert e.value.field == field, table
+    # a box above the map stands on it
+    t = parse_terrain({"elevation": f, "boxes": [{"x": [0.3, 0.6], "y": [-1, 1], "height": 0.1}]})
+    assert float(t.height(0.45, 0.0)) == 0.1 and float(t.height(0.2, 0.0)) == pytest.approx(_bumps(0.2, 0.0), abs=1e-4)
+
+
+def test_the_simulator_height_field_is_the_planners_surface(hyq):
+    from pdircol.sim.mujoco_model import build_sim_model
+
+    t = Terrain(elevation=_elevation())
+    sim = build_sim_model(hyq, terrain=t)
+    m = sim.model
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    field = [g for g in sim.terrain_geoms if m.geom(g).name == "terrain_elevation"]
+    assert len(field) == 1
+    gid = np.array([-1], dtype=np.int32)
+    errors = []
+    for x, y in np.random.default_rng(1).uniform([-0.9, -0.9], [1.9, 0.9], (200, 2)):
+        dist = mujoco.mj_ray(m, d, np.array([x, y, 2.0]), np.array([0.0, 0.0, -1.0]), None, 1, -1, gid)
+        if gid[0] == field[0]:  # (not a ray that hit the robot standing at the origin)
+            errors.append(2.0 - dist - sim.floor_height - float(t.height(x, y)))
+    assert len(errors) > 150 and np.max(np.abs(errors)) < 1e-4
+
+
+def test_the_start_stands_on_uneven_ground_with_each_leg_reaching_it(tmp_path, hyq):
+    x, y, z = _map()
+    f = _write_map(tmp_path / "bumps.npz", x=x, y=y, z=z)
+    task = parse_task({"name": "t", "robot": {"model": "hyq", "feet": ["lf_foot", "rf_foot", "lh_foot", "rh_foot"]},
+                       "phases": {"contacts": ["1111", "0000", "1111"]}, "goal": {"x": [0.2, math.inf]},
+                       "limits": {"torque": 120.0}, "terrain": {"elevation": f}})  # fmt: skip
+    s = start_pose(task, hyq)
+    P = hyq.foot_positions(to_pinocchio(s))
+    heights = task.terrain.height(P[:, 0], P[:, 1])
+    assert np.ptp(heights) > 0.01  # the feet stand at different heights (not one plane through them)
+    np.testing.assert_allclose(P[:, 2], heights, atol=1e-5)
+
+
+@pytest.mark.slow
+def test_trot_over_hills_lands_on_the_curved_ground_and_tracks(tmp_path):
+    from pdircol import rundir
+    from pdircol.planner import plan
+    from pdircol.tracking import track
+
+    p = plan(load_task(ROOT / "tasks" / "trot_over_hills.toml"), out=tmp_path / "hills", progress=False)
+    rep = rundir.read_report(tmp_path / "hills")
+    c = rep["checks"]
+    assert rep["converged"] and rep["accurate"]
+    off = [r["foothold_off_surface_m"] for r in rep["refinement"]]
+    assert off[0] > RELINEARIZE_TOLERANCE >= off[-1]  # a round re-took the planes where the feet landed
+    assert c["foot_on_surface_error_max_m"] <= 1e-3 and c["penetration_max_dense"] <= 2e-4
+    assert c["friction_cone_margin_min"] >= 0.0  # about the true normals at the footholds
+    traj = p.trajectory
+    P = traj.robot.foot_positions(traj.q[0])
+    np.testing.assert_allclose(P[:, 2], traj.terrain.height(P[:, 0], P[:, 1]), atol=1e-5)
+    m = track(tmp_path / "hills", progress=False, plot=False)  # MuJoCo on the same ground (a height field)
+    assert not m["fell"] and m["base_pos_err_final_m"] <= 0.05
+    from pdircol.viz.viewer import write_viewer
+
+    assert '"group":"terrain"' in write_viewer(tmp_path / "hills", fps=10).read_text()
