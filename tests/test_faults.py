@@ -91,6 +91,8 @@ TASK_CASES = [  # (task file text, what the one line names)
     (BASE + "[terrain]\ngaps = [ { x = [-0.5, 0.5] } ]\n", "has no surface under it"),
     (BASE + '[terrain]\nheight_map = "no_such_map.npz"\n', "terrain.height_map"),
     (BASE + "[terrain]\nheight_map = 3\n", "terrain.height_map"),
+    (BASE + '[terrain]\nelevation = "no_such_map.npz"\n', "terrain.elevation"),
+    (BASE + "[terrain]\nelevation = 3\n", "terrain.elevation"),
     (BASE + "[terrain]\nboxes = [ { x = [0.5, 1.0], y = [-1, 1], height = 0.1, yaw_deg = inf } ]\n",
      "terrain.boxes[0].yaw_deg"),
     (BASE + '[start]\nx = "a"\n', "start.x"),

@@ -276,6 +276,7 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
     limit = max_time if max_time is not None else float(task.solver.get("max_time", DEFAULT_MAX_TIME_S))
     tr, res, errors, rounds = solve_accurately(task, robot, tr, y0, opts, first, progress, build_start=t0,
                                                multipliers=mult, deadline=t0 + limit)  # fmt: skip
+    task = tr.task  # the last round's: footholds re-taken on uneven ground, legs guarded (pdircol.refinement)
     traj = Trajectory.from_solution(tr, res.y)
     dense = traj.sample()
     checks = verify_trajectory(traj, task.friction, dense, errors)

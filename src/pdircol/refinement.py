@@ -85,12 +85,16 @@ def solve_accurately(task: Task, robot: Robot, tr: Transcription, y0, options: d
         footholds, off = (relinearized(task.terrain, tr.task.footholds, tr.layout, robot, tr.split(res.y)[0])
                           if res.converged and task.terrain.elevation is not None else (None, 0.0))  # fmt: skip
         relinearize = off > RELINEARIZE_TOLERANCE
+        legs = (traj.leg_clearance(traj.sample()["q"]) if res.converged and not task.terrain.flat
+                else np.inf)  # fmt: skip
+        guard = legs < -task.penetration_tolerance and not tr.task.guard_legs
         rounds.append(_round_record(len(rounds), tr, res, errors, ratio, split)
-                      | ({"foothold_off_surface_m": off} if task.terrain.elevation is not None else {}))  # fmt: skip
+                      | ({"foothold_off_surface_m": off} if task.terrain.elevation is not None else {})
+                      | ({"leg_clearance_min_m": legs} if np.isfinite(legs) else {}))  # fmt: skip
         if progress:
             print(_round_line(rounds[-1]), file=sys.stderr, flush=True)
         accurate = ratio.max(initial=0.0) <= 1.0
-        if not res.converged or (accurate and not relinearize) or len(rounds) > tol.max_rounds:
+        if not res.converged or (accurate and not relinearize and not guard) or len(rounds) > tol.max_rounds:
             break
         if time.perf_counter() >= deadline:
             if progress:
@@ -98,7 +102,7 @@ def solve_accurately(task: Task, robot: Robot, tr: Transcription, y0, options: d
                       flush=True)  # fmt: skip
             break
         t_build = time.perf_counter()
-        if accurate:  # only the footholds' planes move (uneven ground): the same mesh
+        if accurate:  # only the footholds' planes move (uneven ground) or the legs get rows: the same mesh
             mesh, y_next = tr.mesh, res.y
         else:
             mesh, y_next = refine(tr.mesh, tr.layout, res.y, tr.state_rates(res.y), ratio, task.uniform_dt)
@@ -109,13 +113,14 @@ def solve_accurately(task: Task, robot: Robot, tr: Transcription, y0, options: d
                       flush=True)  # fmt: skip
             break
         split = int(np.sum(ratio > 1.0))
-        if relinearize:
-            tr_next = tr.with_footholds(footholds, mesh)
-            if progress:
-                print(f"pdircol: a landing foot is {off * 1e3:.2f} mm off the uneven ground: its tangent plane is "
-                      "re-taken where it landed", file=sys.stderr, flush=True)  # fmt: skip
-        else:
-            tr_next = tr.with_mesh(mesh)
+        changes = ({"footholds": footholds} if relinearize else {}) | ({"guard_legs": True} if guard else {})
+        tr_next = tr.with_task(mesh, **changes) if changes else tr.with_mesh(mesh)
+        if progress and relinearize:
+            print(f"pdircol: a landing foot is {off * 1e3:.2f} mm off the uneven ground: its tangent plane is "
+                  "re-taken where it landed", file=sys.stderr, flush=True)  # fmt: skip
+        if progress and guard:
+            print(f"pdircol: a lower leg cuts {-legs * 1e3:.1f} mm into the terrain: the legs are kept above it "
+                  "from now on", file=sys.stderr, flush=True)  # fmt: skip
         res_next = solve(tr_next, y0=y_next, options=until_deadline(REFINE_START_OPTIONS | options),
                          progress=progress, build_start=t_build)  # fmt: skip
         if res_next.interrupted is not None:

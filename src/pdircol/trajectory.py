@@ -194,6 +194,7 @@ class Trajectory:
             terrain = {}
         else:
             pen_knots, pen_dense, terrain = self._terrain_checks(P_knots, P_dense, dense["contact"])
+            terrain["leg_clearance_min_m"] = self.leg_clearance(dense["q"])
         return terrain | {
             "eta_max_nodes": eta_nodes,
             "eta_max_dense": eta_dense,
@@ -229,6 +230,18 @@ class Trajectory:
         pk, on_k, _ = gaps(P_knots, self.contact)
         pd, on_d, air_d = gaps(P_dense, contact_dense)
         return pk, pd, {"foot_on_surface_error_max_m": max(on_k, on_d), "swing_clearance_min_m": air_d}
+
+    def leg_clearance(self, Q) -> float:
+        """The smallest clearance of the lower legs above the true terrain at the samples ``Q`` (negative: a leg cuts
+        into it): of the points of :func:`pdircol.model.feet.lower_leg_points`, tubes of the foot sphere's radius,
+        against the terrain's heights, which are those of a standing foot's centre (the ground itself is a radius
+        lower), the sides of boxes widened by the radius."""
+        from .model.feet import foot_radius, lower_leg_positions
+
+        swept = self.terrain.inflated(foot_radius(self.robot))
+        L = lower_leg_positions(self.robot, Q)
+        h = swept.height(L[..., 0], L[..., 1])
+        return float(np.min(np.where(np.isfinite(h), L[..., 2] - h, np.inf), initial=np.inf))
 
     def _stance_id(self, k, j):
         """Index of the stance interval of foot ``j`` that knot ``k`` is in (changes after each flight)."""

@@ -18,6 +18,7 @@ import dataclasses
 
 import numpy as np
 
+from ..model.dynamics import LegKinematics
 from ..model.robot import Robot
 from .bounds import Bounds
 from .constraints import ConstraintSet, paper_constraints
@@ -59,6 +60,7 @@ class Transcription:
                                                                           holds))  # fmt: skip
         self.evaluator = Evaluator(lay, robot)
         self.evaluator.midpoint_feet = not task.terrain.flat
+        self.evaluator.legs = LegKinematics(robot) if task.guard_legs and not task.terrain.flat else None
         self.constraint_sets: list[ConstraintSet] = paper_constraints() + self.user_constraints
         groups = []
         for i, cs in enumerate(self.constraint_sets):
@@ -76,10 +78,10 @@ class Transcription:
         """The same problem (task, robot, user constraints and costs) on another mesh."""
         return Transcription(self.task, self.robot, mesh, self.user_constraints, self.user_costs)
 
-    def with_footholds(self, footholds: dict, mesh: Mesh | None = None) -> Transcription:
-        """The same problem with other foothold regions (:mod:`pdircol.ocp.footholds`), on ``mesh`` (default its
-        own)."""
-        task = dataclasses.replace(self.task, footholds=footholds)
+    def with_task(self, mesh: Mesh | None = None, **changes) -> Transcription:
+        """The same problem with some of the task's fields changed (the refinement loop's ``footholds``,
+        ``guard_legs``), on ``mesh`` (default its own)."""
+        task = dataclasses.replace(self.task, **changes)
         return Transcription(task, self.robot, self.mesh if mesh is None else mesh, self.user_constraints,
                              self.user_costs)  # fmt: skip
 

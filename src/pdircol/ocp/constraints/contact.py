@@ -1,11 +1,11 @@
 """Contact: friction cones (eq. 24-25) on the forces recovered from state and torque, no ground penetration
-(eq. 26), stance feet at their touchdown point and still, swing feet lifted."""
+(eq. 26; on terrain the lower legs too), stance feet at their touchdown point and still, swing feet lifted."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from ...model.feet import foot_radius
+from ...model.feet import LOWER_LEG_POINTS, foot_radius
 from ...model.friction import smoothed_cone
 from ...model.terrain import slope_frame
 from ..footholds import foothold_of, knot_surfaces, neighbour_heights, stance_friction
@@ -191,6 +191,29 @@ class _Clearance:
         _, hx, hy = self._field(ev)
         J = self.jacobian(ev)
         return J[:, 2] - hx[:, None] * J[:, 0] - hy[:, None] * J[:, 1]
+
+
+class LegClearance(ConstraintSet):
+    """On terrain: the lower legs (tubes of the foot's radius about the segment from the knee to the foot,
+    :func:`pdircol.model.feet.lower_leg_points`) stay above the terrain's clearance field at every knot, as the feet
+    in the air do (eq. 26 for the legs, beyond the paper: a swinging shank would otherwise cut through a box's edge;
+    the shipped trot over the beam did, by 1.5 cm, for 0.37 s). Only once a plan's legs cut into the terrain
+    (``task.guard_legs``, set by :mod:`pdircol.refinement`): from the start these rows cost the stairs trot its
+    iteration limit."""
+
+    name = "leg_clearance"
+
+    def groups(self, layout, task, robot):
+        if task.terrain.flat or not task.guard_legs:
+            return []
+        K, nf, npt = layout.n_knots, layout.nfeet, LOWER_LEG_POINTS
+        kk, jj, ii = (a.ravel() for a in np.meshgrid(np.arange(1, K), np.arange(nf), np.arange(npt), indexing="ij"))
+        swept = task.terrain.inflated(foot_radius(robot))  # the tubes' axes clear the boxes' sides by the radius
+        legs = _Clearance(swept, "leg_clearance", lambda ev: ev.legK[kk, jj, ii], lambda ev: ev.JlegK[kk, jj, ii])
+        return [Group("leg_clearance", [(Order.LEG_CLEARANCE, int(k), int(j), int(i)) for k, j, i in
+                                        zip(kk, jj, ii, strict=True)], 1,
+                      -task.penetration_tolerance, np.inf, lambda ev: legs.value(ev)[:, None],
+                      [(layout.s_cols[kk], lambda ev: legs.row(ev)[:, None, :])])]  # fmt: skip
 
 
 class StanceDrift(ConstraintSet):
