@@ -161,25 +161,28 @@ def test_checks_report_plans_that_break_them(jump):
 
 @pytest.mark.slow
 def test_sigint_stops_a_solve_cleanly_and_keeps_the_older_plan(tmp_path):
-    """Ctrl-C in the middle of IPOPT: exit 130 within a second, the earlier plan in --out untouched, the best
-    iterate beside it. (At 3 and 4 s the solve is iterating; a signal in IPOPT's initialization, the first ~0.6 s of
-    this solve, waits for it to end: measured up to 1.1 s to the exit.)"""
+    """Ctrl-C at 20 random moments of the largest shipped plan (149 knots: the build, IPOPT's initialization, its
+    iterations): exit 130 within a second every time, the earlier plan in --out untouched, the best iterate beside
+    it (measured 0.06-0.63 s; before MUMPS skipped its MC64 matching and the interrupted iterate its rollout, up to
+    1.1 s)."""
     import signal
     import time
 
     out = tmp_path / "run"
     out.mkdir()
     (out / "report.json").write_text('{"status": "an older, good plan"}')
-    for delay in (3.0, 4.0):
+    waits = []
+    for delay in np.random.default_rng(0).uniform(0.2, 3.0, 20):
         p = subprocess.Popen([sys.executable, "-m", "pdircol.cli", "plan", str(ROOT / "tasks" / "walk_up_stairs.toml"),
                               "--out", str(out), "-q"], stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         time.sleep(delay)
         t0 = time.perf_counter()
         p.send_signal(signal.SIGINT)
         _, err = p.communicate(timeout=30)
-        assert time.perf_counter() - t0 < 1.0 and p.returncode == 130, err
+        waits.append(time.perf_counter() - t0)
+        assert waits[-1] < 1.0 and p.returncode == 130, (delay, waits[-1], err)
         assert "interrupted" in err and "Traceback" not in err
-    assert (out / "report.json").read_text() == '{"status": "an older, good plan"}'
+        assert (out / "report.json").read_text() == '{"status": "an older, good plan"}'
     stopped = json.loads((tmp_path / "run.interrupted" / "report.json").read_text())
     assert stopped["interrupted"] == "SIGINT" and not stopped["converged"]
 

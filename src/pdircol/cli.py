@@ -327,8 +327,8 @@ def _cmd_track(args) -> int:
     closest = m.get("body_terrain_closest")
     if closest is not None and m["body_terrain_clearance_min_m"] < 0:
         print(f"pdircol: note: {closest['geom']} passed {-1e3 * m['body_terrain_clearance_min_m']:.1f} mm into the "
-              f"terrain at t = {closest['t']:.2f} s (only the feet collide in the simulation; the plan keeps the lower "
-              "legs, as tubes of the foot's radius, above it)", file=sys.stderr)  # fmt: skip
+              f"terrain at t = {closest['t']:.2f} s (only the feet collide in the simulation; an accurate plan keeps "
+              "the lower legs, as tubes of the foot's radius, above it)", file=sys.stderr)  # fmt: skip
     return 1 if m["fell"] or off else 0
 
 

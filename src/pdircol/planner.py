@@ -279,8 +279,12 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
     task = tr.task  # the last round's: footholds re-taken on uneven ground, legs guarded (pdircol.refinement)
     traj = Trajectory.from_solution(tr, res.y)
     dense = traj.sample()
-    checks = verify_trajectory(traj, task.friction, dense, errors)
-    accurate = bool(interval_ratios(task, traj, errors).max(initial=0.0) <= 1.0)
+    if errors is None:  # an interrupted first solve: its iterate's checks, no rollout (it is not a plan to use)
+        checks = traj.checks(task.friction, dense) | dict.fromkeys(ROLLOUT_CHECKS)
+        accurate = False
+    else:
+        checks = verify_trajectory(traj, task.friction, dense, errors)
+        accurate = bool(interval_ratios(task, traj, errors).max(initial=0.0) <= 1.0)
     extra = {"robot": task.robot, "warm_start": None if isinstance(start, Plan) or start is None else str(start),
              "friction": task.friction, "final_joints": task.final_joints, "refinement": rounds,
              "accuracy": task.accuracy.as_dict(),
@@ -337,10 +341,12 @@ def verify_trajectory(traj: Trajectory, mu: float, dense: dict | None = None,
     margin, penetration, torques, and the worst interval's rollout error."""
     checks = traj.checks(mu, dense)
     worst = (rollout_errors(traj) if errors is None else errors).worst()
-    checks["rollout_position_error_max_m"] = worst["position_m"]
-    checks["rollout_velocity_error_max_m_s"] = worst["linear_velocity_m_s"]
-    checks["rollout_joint_velocity_error_max_rad_s"] = worst["joint_velocity_rad_s"]
-    return checks
+    values = (worst["position_m"], worst["linear_velocity_m_s"], worst["joint_velocity_rad_s"])
+    return checks | dict(zip(ROLLOUT_CHECKS, values, strict=True))
+
+
+ROLLOUT_CHECKS = ("rollout_position_error_max_m", "rollout_velocity_error_max_m_s",
+                  "rollout_joint_velocity_error_max_rad_s")  # fmt: skip
 
 
 def verify(plan: Plan) -> dict:

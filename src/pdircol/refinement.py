@@ -39,7 +39,7 @@ def interval_ratios(task: Task, traj: Trajectory, errors: IntervalErrors) -> np.
 
 
 def _round_record(i, tr, res, errors, ratio, split) -> dict:
-    worst = errors.worst()
+    worst = errors.worst() if errors is not None else None
     return {
         "round": i, "knots": tr.mesh.n_instants, "knots_per_phase": list(tr.mesh.knots),
         "intervals": tr.layout.n_intervals, "split": split, "status": res.status, "iterations": res.iterations,
@@ -66,6 +66,7 @@ def solve_accurately(task: Task, robot: Robot, tr: Transcription, y0, options: d
 
     Returns ``(transcription, result, errors, rounds)`` of the plan to keep: the last round, or the round before it
     when a refinement round did not converge (its record says so). ``result`` carries the totals of all rounds.
+    ``errors`` is None when the first solve was interrupted (nothing measured: the best iterate is kept as it is).
     """
     tol = task.accuracy
 
@@ -79,6 +80,11 @@ def solve_accurately(task: Task, robot: Robot, tr: Transcription, y0, options: d
     split = 0
     while True:
         spent.append(res)
+        if res.interrupted is not None:  # stop at once: no rollout of an iterate nobody asked for (Ctrl-C <= 1 s)
+            rec = _round_record(len(rounds), tr, res, None, np.zeros(0), split)
+            rounds.append(rec | {"max_error": None, "max_error_ratio": None, "intervals_over_tolerance": None})
+            errors = None
+            break
         traj = Trajectory.from_solution(tr, res.y)
         errors = rollout_errors(traj)
         ratio = interval_ratios(task, traj, errors)

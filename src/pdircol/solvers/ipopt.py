@@ -45,6 +45,13 @@ DEFAULT_OPTIONS = {
     # 116.4 -> 118.5 and 54.4 -> 53.8, solve time in all 90.9 -> 80.9 s and 47.1 -> 40.9 s (all accurate). Before the
     # impulses' cones it had cost iterations (shipped mean 99.1 -> 117.2).
     "mumps_pivot_order": 0,
+    # No MC64 weighted matching in MUMPS's analysis (its default, 7, picks it for our KKT systems): the analysis of
+    # the stairs walk's 149-knot system took 0.43 s of its 0.65 s before the first iteration, now 0.04 s (also what
+    # a Ctrl-C there waits for). Measured over 128 shipped, minimal and user tasks (one start each, interleaved):
+    # solve time in all 518 -> 467 s (shipped 166 -> 129 s, the stairs walk 62 -> 34 s; minimal 44.7 -> 44.5 s,
+    # user 307 -> 293 s), mean iterations 78.3 -> 72.9 (fewer on 47, more on 41); 127 of 128 accurate (a user
+    # quarter-turn walk of Go1 ended its last round 0.048 m/s over the 0.03 m/s tolerance).
+    "mumps_permuting_scaling": 0,
     "print_level": 0,
     "sb": "yes",
 }
