@@ -208,6 +208,10 @@ def _plan_into(args, task, out: Path, opts: dict) -> int:
 
         print(f"pdircol: the best iterate meets every constraint (within {SHOWN:g}); IPOPT stopped before it proved "
               "it optimal (a [cost] converges slowly with L-BFGS) and no refinement round followed", file=sys.stderr)
+    legs = rep["checks"].get("leg_clearance_min_m")
+    if legs is not None and legs < -result.task.penetration_tolerance:  # (the last round had no room to guard them)
+        print(f"pdircol: note: a lower leg cuts {-1e3 * legs:.1f} mm into the terrain (the refinement rounds ran out "
+              "before the legs were kept above it; [accuracy] max_rounds)", file=sys.stderr)  # fmt: skip
     print(summary_line(rep, out))
     return 0 if rep["converged"] and rep["accurate"] else 1
 

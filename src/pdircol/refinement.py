@@ -1,7 +1,9 @@
 """The accuracy loop of a plan (paper section IV, made accurate by construction): solve, measure every interval's
 local error against the true constrained dynamics (:mod:`pdircol.accuracy`), split the intervals over the
 tolerance (:func:`pdircol.ocp.mesh.refine`) and re-solve from the previous solution, until accurate, out of rounds
-or out of time."""
+or out of time. On terrain the same rounds re-take the footholds' tangent planes on uneven ground where the feet
+landed (:func:`pdircol.ocp.footholds.relinearized`) and, once a plan's lower legs cut into the terrain, add the
+rows that keep them above it (:class:`pdircol.ocp.constraints.LegClearance`)."""
 
 from __future__ import annotations
 

@@ -71,13 +71,21 @@ def onto_uneven_ground(terrain: Terrain, robot, s: np.ndarray) -> np.ndarray:
         targets = np.c_[P[:, :2], terrain.height(P[:, 0], P[:, 1])]
         joints = inverse_kinematics(robot, out[:6], targets, joints)
     out[6:] = joints
-    P = robot.foot_positions(to_pinocchio(out))
-    off = np.abs(P[:, 2] - terrain.height(P[:, 0], P[:, 1]))
-    if not np.all(off < 1e-5):
-        j = int(np.argmax(np.nan_to_num(off, nan=np.inf)))
+    miss = _foot_off_surface(terrain, robot, out, 1e-5)
+    if miss is not None:
+        j, (x, y, _), off = miss
         raise TaskError("terrain", f"the robot starts standing on uneven ground, but {robot.feet[j]} cannot reach "
-                        f"it (x={P[j, 0]:.2f}, y={P[j, 1]:.2f}, {off[j] * 1e3:.1f} mm off); move [start]")
+                        f"it (x={x:.2f}, y={y:.2f}, {off * 1e3:.1f} mm off); move [start]")
     return out
+
+
+def _foot_off_surface(terrain: Terrain, robot, s: np.ndarray, tol: float):
+    """``(foot, position, distance)`` of the foot of pose ``s`` farthest from the terrain's height under it, if
+    more than ``tol`` (a foot over no surface counts as infinitely far); None if every foot is within ``tol``."""
+    P = robot.foot_positions(to_pinocchio(s))
+    off = np.nan_to_num(np.abs(P[:, 2] - terrain.height(P[:, 0], P[:, 1])), nan=np.inf)
+    j = int(np.argmax(off))
+    return (j, P[j], float(off[j])) if off[j] >= tol else None
 
 
 def surface_plane(terrain: Terrain, x: float, y: float) -> tuple[float, float, float] | None:
@@ -167,14 +175,11 @@ def onto_plane(terrain: Terrain, robot, s: np.ndarray, offset: float, slope: flo
     p = c + turn @ (s[:3] - c)  # about the feet's centre, then back over the requested x, y (along the plane)
     out[2] = p[2] + offset + slope * (c[0] + s[0] - p[0]) + slope_y * (c[1] + s[1] - p[1]) - c[2]
     out[3:6] = rpy
-    if not check:
-        return out
-    P = robot.foot_positions(to_pinocchio(out))
-    off = np.abs(P[:, 2] - terrain.height(P[:, 0], P[:, 1]))
-    if not np.all(off < 1e-9):
-        j = int(np.argmax(np.nan_to_num(off, nan=np.inf)))
-        raise TaskError("terrain", f"the robot starts standing on a ramp, but {robot.feet[j]} (x={P[j, 0]:.2f}, "
-                        f"y={P[j, 1]:.2f}) is off its plane (across an edge); start wholly on one surface ([start])")
+    miss = _foot_off_surface(terrain, robot, out, 1e-9) if check else None
+    if miss is not None:
+        j, (x, y, _), _ = miss
+        raise TaskError("terrain", f"the robot starts standing on a ramp, but {robot.feet[j]} (x={x:.2f}, "
+                        f"y={y:.2f}) is off its plane (across an edge); start wholly on one surface ([start])")
     return out
 
 
