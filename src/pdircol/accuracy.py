@@ -25,7 +25,10 @@ from .model.coordinates import base_rotation, to_pinocchio
 DEFAULT_POSITION = 2e-3  # m, base and feet
 DEFAULT_VELOCITY = 0.03  # m/s, base and feet, linear
 DEFAULT_JOINT_VELOCITY = 0.3  # rad/s
-DEFAULT_MAX_ROUNDS = 4  # refinement rounds after the first solve
+# refinement rounds after the first solve. A task accurate within 4 rounds is untouched by the two more; Go1's quarter
+# turn walk (bench/user_tasks/go1_walk_turn90) drifted from 1 interval over tolerance (round 2) to 4 (round 4) and
+# was accurate after round 5
+DEFAULT_MAX_ROUNDS = 6
 ROLLOUT_SUBSTEPS = 20
 TERRAIN_SAMPLES = 8  # points per interval at which terrain_penetration looks for feet cutting into the terrain
 

@@ -50,7 +50,8 @@ DEFAULT_OPTIONS = {
     # a Ctrl-C there waits for). Measured over 128 shipped, minimal and user tasks (one start each, interleaved):
     # solve time in all 518 -> 467 s (shipped 166 -> 129 s, the stairs walk 62 -> 34 s; minimal 44.7 -> 44.5 s,
     # user 307 -> 293 s), mean iterations 78.3 -> 72.9 (fewer on 47, more on 41); 127 of 128 accurate (a user
-    # quarter-turn walk of Go1 ended its last round 0.048 m/s over the 0.03 m/s tolerance).
+    # quarter-turn walk of Go1 ended its fourth round 0.048 m/s over the 0.03 m/s tolerance; accurate after a fifth,
+    # now allowed: accuracy.DEFAULT_MAX_ROUNDS).
     "mumps_permuting_scaling": 0,
     "print_level": 0,
     "sb": "yes",
