@@ -162,6 +162,11 @@ def test_trot_over_hills_lands_on_the_curved_ground_and_tracks(tmp_path):
     traj = p.trajectory
     P = traj.robot.foot_positions(traj.q[0])
     np.testing.assert_allclose(P[:, 2], traj.terrain.height(P[:, 0], P[:, 1]), atol=1e-5)
+    # a re-plan from its own plan keeps its footholds' planes (in memory, and from its files): at once
+    task = load_task(ROOT / "tasks" / "trot_over_hills.toml")
+    assert plan(task, warm_start=p, progress=False).solve.iterations <= 2
+    again = plan(task, warm_start=str(tmp_path / "hills" / "trajectory.npz"), progress=False)
+    assert again.solve.iterations <= 2 and again.task.footholds == p.task.footholds
     m = track(tmp_path / "hills", progress=False, plot=False)  # MuJoCo on the same ground (a height field)
     assert not m["fell"] and m["base_pos_err_final_m"] <= 0.05
     from pdircol.viz.viewer import write_viewer

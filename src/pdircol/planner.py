@@ -26,7 +26,7 @@ from .model.coordinates import base_rpy, from_pinocchio
 from .model.robot import Robot, load_robot
 from .ocp.defaults import limits_used, resolve
 from .ocp.diagnosis import violations
-from .ocp.footholds import footholds_report, start_pose
+from .ocp.footholds import footholds_from_report, footholds_report, relinearized, start_pose
 from .ocp.mesh import Mesh
 from .ocp.task import Task
 from .ocp.transcription import Transcription
@@ -42,6 +42,7 @@ from .rundir import (
     one_save,
     plan_file,
     read_plan,
+    read_report,
     write_json,
 )
 from .solvers.ipopt import SolveResult
@@ -264,6 +265,8 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
     task = resolve(task, robot)
     mesh, y0 = start_from(task, robot, start) if start is not None else (None, None)
     tr = Transcription(task, robot, mesh, constraints, costs)
+    if y0 is not None and task.terrain.elevation is not None:
+        tr = tr.with_task(footholds=_warm_footholds(tr, start, y0))
     task = tr.task  # with the footholds on terrain
     if progress:
         for line in tr.bounds.notes:
@@ -312,6 +315,23 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
                 target = Path(out)
             result.saved_to = result.save(target)
     return result
+
+
+def _warm_footholds(tr: Transcription, start, y0) -> dict:
+    """On uneven ground, the footholds of a warm start: the previous plan's own (the tangent planes its refinement
+    rounds re-took) when it has the same contacts and terrain, else the planes where its feet land."""
+    task = tr.task
+    if isinstance(start, Plan):
+        same = start.task.terrain.as_dict() == task.terrain.as_dict()
+        own = start.task.footholds if same and list(start.task.contacts) == list(task.contacts) else None
+    else:
+        rep = read_report(Path(start).parent) or {}
+        same = rep.get("terrain") == task.terrain.as_dict() and rep.get("contacts") == [
+            "".join("1" if b else "0" for b in m) for m in task.contacts]  # fmt: skip
+        own = footholds_from_report(rep["footholds"], tr.robot.feet) if same and rep.get("footholds") else None
+    if own is not None and set(own) == set(task.footholds):
+        return own
+    return relinearized(task.terrain, task.footholds, tr.layout, tr.robot, tr.split(y0)[0], tolerance=0.0)[0]
 
 
 def _follow_start(W, task: Task, robot: Robot, old_terrain) -> None:

@@ -350,15 +350,28 @@ def footholds_report(task, feet) -> list[dict]:
             for (j, p0), r in sorted(task.footholds.items())]  # fmt: skip
 
 
+def footholds_from_report(rows: list[dict], feet) -> dict:
+    """The footholds of :func:`footholds_report`'s rows again (a warm start from a plan's files)."""
+    out = {}
+    for r in rows:
+        turned = {"yaw": math.radians(r["yaw_deg"]), "centre": tuple(r["centre"])} if "yaw_deg" in r else {}
+        out[(list(feet).index(r["foot"]), int(r["first_phase"]))] = Region(
+            tuple(r["x"]), tuple(r["y"]), float(r["height"]), int(r["surface"]), float(r["slope"]), float(r["x_ref"]),
+            float(r["slope_y"]), float(r["y_ref"]), **turned)  # fmt: skip
+    return out
+
+
 RELINEARIZE_TOLERANCE = 2e-4  # m: on uneven ground, a landing foot farther than this from the true surface (off its
 # tangent plane's point) has its plane re-taken where it landed and the plan re-solved (pdircol.refinement)
 
 
-def relinearized(terrain: Terrain, footholds: dict, layout: Layout, robot, S: np.ndarray) -> tuple[dict, float]:
+def relinearized(terrain: Terrain, footholds: dict, layout: Layout, robot, S: np.ndarray,
+                 tolerance: float = RELINEARIZE_TOLERANCE) -> tuple[dict, float]:  # fmt: skip
     """On uneven ground (:class:`~pdircol.model.terrain.Elevation`): the footholds with the region of every landing
-    whose foot, at the knots ``S`` (optimizer coordinates), is more than :data:`RELINEARIZE_TOLERANCE` off the true
-    surface re-taken there (the tangent plane at the foot; sequential linearization of the foothold constraint).
-    Returns ``(footholds, worst distance from the surface before)``."""
+    whose foot, at the knots ``S`` (optimizer coordinates), is more than ``tolerance`` off the true surface re-taken
+    there (the tangent plane at the foot; sequential linearization of the foothold constraint; ``tolerance`` 0: every
+    landing, as for a warm start from a previous plan). Returns ``(footholds, worst distance from the surface
+    before)``."""
     out, worst = dict(footholds), 0.0
     if terrain.elevation is None:
         return out, worst
@@ -368,7 +381,7 @@ def relinearized(terrain: Terrain, footholds: dict, layout: Layout, robot, S: np
         x, y, z = robot.foot_positions(to_pinocchio(S[layout.phase_knots[p0 - 1][-1]]))[j]
         off = abs(float(terrain.height(x, y)) - float(r.height_at(x, y)))
         worst = max(worst, off)
-        new = terrain.region(float(x), float(y)) if off > RELINEARIZE_TOLERANCE else None
+        new = terrain.region(float(x), float(y)) if off > tolerance or tolerance <= 0 else None
         if new is not None and new.surface == -1 and new.x[0] <= new.x[1] and new.y[0] <= new.y[1]:
             out[(j, p0)] = new
     return out, worst
