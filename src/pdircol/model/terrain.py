@@ -144,7 +144,8 @@ class Elevation:
     """Uneven ground: heights ``z[i, j]`` (m, >= 0) at the vertices ``(x0 + i dx, y0 + j dy)`` of a uniform grid
     and a smooth (C1) surface through them, Catmull-Rom cubic convolution along x and y (interpolating: the surface
     passes through every sample; its slopes are central differences of the samples). Beyond the grid every line
-    keeps its edge height. It is the ground's height (boxes stand on z = 0 as before; the higher surface wins)."""
+    keeps its edge height. It is the ground's height; boxes stand on z = 0 as before, their tops above it (a box's
+    top is the height where the box is: :func:`pdircol.ocp.terrain_table.parse_terrain` refuses one below it)."""
 
     x0: float
     y0: float

@@ -306,10 +306,15 @@ def _add_floor(spec, floor_z: float, contact: dict, terrain: Terrain = FLAT) -> 
                                 rgba=np.array(colour(b)), **world(i))  # fmt: skip
 
 
+HFIELD_STEP = 0.01  # m, the height field's grid: its triangles within 0.02 mm of the smooth surface (tests)
+HFIELD_PAD = 1.0  # m beyond the map's grid, where the planner continues its edge heights
+HFIELD_MAX_SAMPLES = 400_000  # (a coarser grid beyond that)
+
+
 def _add_elevation(spec, elevation, floor_z: float, params: dict) -> None:
-    """Uneven ground as a MuJoCo height field (its triangles within ~0.1 mm of the smooth surface at 1 cm), on the
-    floor. MuJoCo scales the samples to [0, 1] itself: they are given so, and the geom placed at the lowest."""
-    xs, ys, z = elevation.samples(pad=1.0, step=0.01, max_samples=400_000)  # beyond the grid: its edges continued
+    """Uneven ground as a MuJoCo height field sampled from the planner's smooth surface, on the floor. MuJoCo
+    scales the samples to [0, 1] itself: they are given so, and the geom placed at the lowest."""
+    xs, ys, z = elevation.samples(pad=HFIELD_PAD, step=HFIELD_STEP, max_samples=HFIELD_MAX_SAMPLES)
     lo, span = float(z.min()), max(float(np.ptp(z)), 1e-6)
     spec.add_hfield(name="terrain_elevation", size=[(xs[-1] - xs[0]) / 2, (ys[-1] - ys[0]) / 2, span, 0.05],
                     nrow=len(ys), ncol=len(xs), userdata=((z - lo) / span).ravel().tolist())  # fmt: skip
