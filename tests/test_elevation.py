@@ -172,3 +172,34 @@ def test_trot_over_hills_lands_on_the_curved_ground_and_tracks(tmp_path):
     from pdircol.viz.viewer import write_viewer
 
     assert '"group":"terrain"' in write_viewer(tmp_path / "hills", fps=10).read_text()
+
+
+def test_relinearized_footholds_take_the_plane_where_the_feet_landed_in_ever_smaller_squares(tmp_path):
+    from pdircol.ocp.footholds import MIN_ELEVATION_TRUST, relinearized
+    from pdircol.planner import build
+
+    x, y = np.arange(-1.0, 2.0 + 1e-9, 0.05), np.arange(-1.0, 1.0 + 1e-9, 0.05)
+    f = _write_map(tmp_path / "waves.npz", x=x, y=y, z=0.04 * (1 + np.sin(8 * x[:, None])) + 0 * y[None, :])
+    task = parse_task({"name": "t", "robot": {"model": "hyq", "feet": ["lf_foot", "rf_foot", "lh_foot", "rh_foot"]},
+                       "phases": {"contacts": ["1111", "0000", "1111"]}, "goal": {"x": [0.2, math.inf]},
+                       "limits": {"torque": 120.0}, "terrain": {"elevation": f}})  # fmt: skip
+    robot, tr = build(task)
+    holds = tr.task.footholds
+    landing = [k for k in holds if k[1] > 0]
+    assert landing and all(holds[k].trust == ELEVATION_TRUST for k in landing)
+    S = tr.split(tr.initial_guess())[0].copy()
+    S[:, 0] += 0.03  # every foot lands 3 cm ahead of where its plane was taken
+    again, off = relinearized(task.terrain, holds, tr.layout, robot, S)
+    assert off > RELINEARIZE_TOLERANCE
+    for k in landing:
+        r = again[k]
+        p = robot.foot_positions(to_pinocchio(S[tr.layout.phase_knots[k[1] - 1][-1]]))[k[0]]
+        assert r.trust == ELEVATION_TRUST / 2 and (r.x_ref, r.y_ref) == pytest.approx((p[0], p[1]), abs=1e-12)
+        assert r.height_at(p[0], p[1]) == pytest.approx(float(task.terrain.height(p[0], p[1])), abs=1e-12)
+    for _ in range(8):  # halved on every re-take, down to the narrowest square
+        S[:, 0] += 0.01
+        again, _ = relinearized(task.terrain, again, tr.layout, robot, S)
+    assert all(again[k].trust == MIN_ELEVATION_TRUST for k in landing)
+    # a warm start (tolerance 0) re-takes every landing and keeps its square
+    kept, _ = relinearized(task.terrain, again, tr.layout, robot, S, tolerance=0.0)
+    assert all(kept[k].trust == MIN_ELEVATION_TRUST for k in landing)

@@ -222,6 +222,7 @@ class Region:
     y_ref: float = 0.0
     yaw: float = 0.0
     centre: tuple[float, float] = (0.0, 0.0)
+    trust: float = math.inf  # uneven ground: the half-width of the square about the plane's point (x_ref, y_ref)
 
     def height_at(self, px, py=0.0):
         return self.height + self.slope * (px - self.x_ref) + self.slope_y * (py - self.y_ref)
@@ -373,10 +374,12 @@ class Terrain:
         return slope_frame(sx, sy)
 
     # footholds ------------------------------------------------------------------------------------
-    def region(self, px: float, py: float, margin: float = EDGE_MARGIN) -> Region | None:
+    def region(self, px: float, py: float, margin: float = EDGE_MARGIN,
+               trust: float = ELEVATION_TRUST) -> Region | None:  # fmt: skip
         """The foothold region of the surface at ``(px, py)``: a box's rectangle shrunk by ``margin`` (in its own
         frame), or for the ground the side of every box and gap the point is on (the one with the most room), kept
-        ``margin`` away. None when there is no surface there.
+        ``margin`` away; on uneven ground within ``trust`` of the point, where its tangent plane is taken. None when
+        there is no surface there.
 
         The ground's region is a rectangle in one frame: that of the nearest box when there are no gaps, else the
         world's; a box turned against that frame counts with its bounding rectangle there (a foothold keeps at least
@@ -415,9 +418,9 @@ class Terrain:
         # uneven ground: its tangent plane at the point, within ELEVATION_TRUST of it (re-linearized at the
         # foothold the solve found until the foot is on the true surface: pdircol.refinement)
         h, sx, sy = (float(a) for a in self.elevation.height_and_gradient(px, py))
-        r = ELEVATION_TRUST
+        r = trust
         return Region((max(x_lo, ux - r), min(x_hi, ux + r)), (max(y_lo, uy - r), min(y_hi, uy + r)), h, -1, sx,
-                      float(px), sy, float(py), yaw, centre)  # fmt: skip
+                      float(px), sy, float(py), yaw, centre, r)  # fmt: skip
 
     def _ground_frame(self, px: float, py: float) -> tuple[float, tuple[float, float]]:
         """``(yaw, centre)`` of the frame the ground's region at ``(px, py)`` is a rectangle in (:meth:`region`)."""

@@ -347,6 +347,7 @@ def footholds_report(task, feet) -> list[dict]:
              "height": r.height, "slope": r.slope, "x_ref": r.x_ref, "slope_y": r.slope_y, "y_ref": r.y_ref,
              "friction": task.terrain.friction_of(r.surface, task.friction)}
             | ({"yaw_deg": math.degrees(r.yaw), "centre": list(r.centre)} if r.yaw else {})
+            | ({"trust": r.trust} if math.isfinite(r.trust) else {})
             for (j, p0), r in sorted(task.footholds.items())]  # fmt: skip
 
 
@@ -355,12 +356,14 @@ def footholds_from_report(rows: list[dict], feet) -> dict:
     out = {}
     for r in rows:
         turned = {"yaw": math.radians(r["yaw_deg"]), "centre": tuple(r["centre"])} if "yaw_deg" in r else {}
+        turned |= {"trust": float(r["trust"])} if "trust" in r else {}
         out[(list(feet).index(r["foot"]), int(r["first_phase"]))] = Region(
             tuple(r["x"]), tuple(r["y"]), float(r["height"]), int(r["surface"]), float(r["slope"]), float(r["x_ref"]),
             float(r["slope_y"]), float(r["y_ref"]), **turned)  # fmt: skip
     return out
 
 
+MIN_ELEVATION_TRUST = 0.004  # m: the narrowest square a re-taken foothold plane is given (0.2 mm off at 25 /m)
 RELINEARIZE_TOLERANCE = 2e-4  # m: on uneven ground, a landing foot farther than this from the true surface (off its
 # tangent plane's point) has its plane re-taken where it landed and the plan re-solved (pdircol.refinement)
 
@@ -370,8 +373,9 @@ def relinearized(terrain: Terrain, footholds: dict, layout: Layout, robot, S: np
     """On uneven ground (:class:`~pdircol.model.terrain.Elevation`): the footholds with the region of every landing
     whose foot, at the knots ``S`` (optimizer coordinates), is more than ``tolerance`` off the true surface re-taken
     there (the tangent plane at the foot; sequential linearization of the foothold constraint; ``tolerance`` 0: every
-    landing, as for a warm start from a previous plan). Returns ``(footholds, worst distance from the surface
-    before)``."""
+    landing, as for a warm start from a previous plan). A re-taken plane's square is half as wide as the one before
+    (down to :data:`MIN_ELEVATION_TRUST`): on ground that curves faster than 5 cm squares allow, the footholds settle
+    instead of moving on. Returns ``(footholds, worst distance from the surface before)``."""
     out, worst = dict(footholds), 0.0
     if terrain.elevation is None:
         return out, worst
@@ -381,7 +385,8 @@ def relinearized(terrain: Terrain, footholds: dict, layout: Layout, robot, S: np
         x, y, z = robot.foot_positions(to_pinocchio(S[layout.phase_knots[p0 - 1][-1]]))[j]
         off = abs(float(terrain.height(x, y)) - float(r.height_at(x, y)))
         worst = max(worst, off)
-        new = terrain.region(float(x), float(y)) if off > tolerance or tolerance <= 0 else None
+        trust = r.trust if tolerance <= 0 else max(r.trust / 2, MIN_ELEVATION_TRUST)
+        new = terrain.region(float(x), float(y), trust=trust) if off > tolerance or tolerance <= 0 else None
         if new is not None and new.surface == -1 and new.x[0] <= new.x[1] and new.y[0] <= new.y[1]:
             out[(j, p0)] = new
     return out, worst
