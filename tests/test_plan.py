@@ -164,8 +164,8 @@ def test_sigint_stops_a_solve_cleanly_and_keeps_the_older_plan(tmp_path):
     """Ctrl-C at 20 random moments of the largest shipped plan (149 knots: the build, IPOPT's initialization, its
     iterations): exit 130 within a second every time, the earlier plan in --out untouched, the best iterate beside
     it (measured 0.06-0.63 s; before MUMPS skipped its MC64 matching and the interrupted iterate its rollout, up to
-    1.1 s). From 0.5 s on: a Ctrl-C 0.25 s after the start (modules still importing) once ended with the signal's
-    own status (-2) after printing 'pdircol: interrupted', nothing written (not reproduced in 31 more tries)."""
+    1.1 s). A Ctrl-C 0.25 s after the start (modules still importing) once ended with exit -2 after printing
+    'pdircol: interrupted' (CPython's own SIGINT exit, :func:`pdircol.cli.entry`); now 130 too."""
     import signal
     import time
 
@@ -173,7 +173,7 @@ def test_sigint_stops_a_solve_cleanly_and_keeps_the_older_plan(tmp_path):
     out.mkdir()
     (out / "report.json").write_text('{"status": "an older, good plan"}')
     waits = []
-    for delay in np.random.default_rng(0).uniform(0.5, 3.0, 20):
+    for delay in np.random.default_rng(0).uniform(0.2, 3.0, 20):
         p = subprocess.Popen([sys.executable, "-m", "pdircol.cli", "plan", str(ROOT / "tasks" / "walk_up_stairs.toml"),
                               "--out", str(out), "-q"], stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         time.sleep(delay)

@@ -371,6 +371,8 @@ def main(argv=None) -> int:
         print(f"pdircol: error: {exc}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
+        global _KEYBOARD_INTERRUPT
+        _KEYBOARD_INTERRUPT = True
         print("pdircol: interrupted", file=sys.stderr)
         return 130
     except Exception as exc:  # a bug: say so in one line, keep the traceback out of the user's way
@@ -384,5 +386,20 @@ def main(argv=None) -> int:
     return 2
 
 
+_KEYBOARD_INTERRUPT = False  # main() caught a Ctrl-C outside the solve (no plan written)
+
+
+def entry() -> None:
+    """The console script: ``main()``'s exit code. After a Ctrl-C that main() caught, the process ends with 130 at
+    once: CPython would otherwise end it by SIGINT itself (-2) when the interrupt had escaped a ``PyRun_*`` call of
+    an extension's initialization, even one caught later (measured: once in 50 Ctrl-Cs 0.25 s after the start)."""
+    code = main()
+    if _KEYBOARD_INTERRUPT:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()
