@@ -8,7 +8,7 @@ import pytest
 
 from pdircol.model.coordinates import base_rates, from_pinocchio, to_pinocchio
 from pdircol.model.dynamics import LegKinematics
-from pdircol.model.feet import LOWER_LEG_POINTS, foot_radius, lower_leg_points, lower_leg_positions
+from pdircol.model.feet import LOWER_LEG_POINTS, foot_radius, lower_leg_points
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -16,7 +16,8 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_lower_leg_points_run_from_the_knee_to_the_foot_and_their_derivatives_are_exact(hyq):
     q = pin.randomConfiguration(hyq.model, -np.ones(hyq.model.nq), np.ones(hyq.model.nq))
     q[:3] = [0.1, -0.2, 0.6]
-    P = lower_leg_positions(hyq, q[None])[0]  # (nfeet, points, 3)
+    kin = LegKinematics(hyq)
+    P = kin.evaluate(q[None], False)[0][0]  # (nfeet, points, 3)
     data = hyq.model.createData()
     pin.framesForwardKinematics(hyq.model, data, q)
     for j, (jid, pts) in enumerate(lower_leg_points(hyq)):
@@ -27,7 +28,6 @@ def test_lower_leg_points_run_from_the_knee_to_the_foot_and_their_derivatives_ar
         np.testing.assert_allclose(P[j], knee + s[:, None] * (foot - knee), atol=1e-12)
     # derivatives in optimizer coordinates against central differences
     s0 = from_pinocchio(q)
-    kin = LegKinematics(hyq)
     p, J = kin.evaluate(q[None], True, Kinv=base_rates(s0[None, 3:6])[3])
     np.testing.assert_allclose(p[0], P, atol=1e-12)
     eps = 1e-7

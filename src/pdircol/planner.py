@@ -220,7 +220,7 @@ def make_report(task: Task, res: SolveResult, traj: Trajectory, checks: dict, ex
         "constraint_violation": res.constraint_violation,
         "motion_time_s": traj.duration,
         "phase_durations_s": traj.phase_durations(),
-        "contacts": ["".join("1" if b else "0" for b in m) for m in task.contacts],
+        "contacts": contact_strings(task.contacts),
         "nodes": int(len(traj.t) - (len(task.contacts) - 1)),
         "knots_per_phase": [int(np.sum(traj.phase == p)) for p in range(len(task.contacts))],
         "final_base": {"xyz": qf[:3].tolist(), "rpy_deg": [math.degrees(a) for a in rpy]},
@@ -317,6 +317,11 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
     return result
 
 
+def contact_strings(contacts) -> list[str]:
+    """Contact masks as report.json writes them (``"1001"``: feet in the model's order, 1 in contact)."""
+    return ["".join("1" if b else "0" for b in m) for m in contacts]
+
+
 def _warm_footholds(tr: Transcription, start, y0) -> dict:
     """On uneven ground, the footholds of a warm start: the previous plan's own (the tangent planes its refinement
     rounds re-took) when it has the same contacts and terrain, else the planes where its feet land."""
@@ -326,8 +331,7 @@ def _warm_footholds(tr: Transcription, start, y0) -> dict:
         own = start.task.footholds if same and list(start.task.contacts) == list(task.contacts) else None
     else:
         rep = read_report(Path(start).parent) or {}
-        same = rep.get("terrain") == task.terrain.as_dict() and rep.get("contacts") == [
-            "".join("1" if b else "0" for b in m) for m in task.contacts]  # fmt: skip
+        same = rep.get("terrain") == task.terrain.as_dict() and rep.get("contacts") == contact_strings(task.contacts)
         own = footholds_from_report(rep["footholds"], tr.robot.feet) if same and rep.get("footholds") else None
     if own is not None and set(own) == set(task.footholds):
         return own

@@ -236,10 +236,11 @@ class Trajectory:
         into it): of the points of :func:`pdircol.model.feet.lower_leg_points`, tubes of the foot sphere's radius,
         against the terrain's heights, which are those of a standing foot's centre (the ground itself is a radius
         lower), the sides of boxes widened by the radius."""
-        from .model.feet import foot_radius, lower_leg_positions
+        from .model.dynamics import LegKinematics
+        from .model.feet import foot_radius
 
         swept = self.terrain.inflated(foot_radius(self.robot))
-        L = lower_leg_positions(self.robot, Q)
+        L = LegKinematics(self.robot).evaluate(Q, False)[0]
         h = swept.height(L[..., 0], L[..., 1])
         return float(np.min(np.where(np.isfinite(h), L[..., 2] - h, np.inf), initial=np.inf))
 

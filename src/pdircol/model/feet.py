@@ -68,16 +68,3 @@ def lower_leg_points(robot: Robot) -> list[tuple[int, np.ndarray]]:
         out.append((frame.parentJoint, s[:, None] * np.asarray(frame.placement.translation)[None, :]))
     return out
 
-
-def lower_leg_positions(robot: Robot, Q: np.ndarray) -> np.ndarray:
-    """World positions ``(n, nfeet, LOWER_LEG_POINTS, 3)`` of the lower legs' points (:func:`lower_leg_points`) at
-    the configurations ``Q (n, nq)``."""
-    legs = lower_leg_points(robot)
-    m, d = robot.model, robot.model.createData()
-    out = np.empty((len(Q), len(legs), LOWER_LEG_POINTS, 3))
-    for i, q in enumerate(Q):
-        pin.forwardKinematics(m, d, q)
-        for j, (jid, pts) in enumerate(legs):
-            M = d.oMi[jid]
-            out[i, j] = pts @ M.rotation.T + M.translation
-    return out
