@@ -390,11 +390,12 @@ _KEYBOARD_INTERRUPT = False  # main() caught a Ctrl-C outside the solve (no plan
 
 
 def entry() -> None:
-    """The console script: ``main()``'s exit code. After a Ctrl-C that main() caught, the process ends with 130 at
-    once: CPython would otherwise end it by SIGINT itself (-2) when the interrupt had escaped a ``PyRun_*`` call of
-    an extension's initialization, even one caught later (measured: once in 50 Ctrl-Cs 0.25 s after the start)."""
+    """The console script: ``main()``'s exit code. After a Ctrl-C or SIGTERM (130, 143; what was saved is written and
+    closed) the process ends at once: CPython would otherwise end it by SIGINT itself (-2) when the interrupt had
+    escaped a ``PyRun_*`` call of an extension's initialization, even one caught later (measured: once in 50 Ctrl-Cs
+    0.25 s after the start), and its teardown takes another 0.1 s."""
     code = main()
-    if _KEYBOARD_INTERRUPT:
+    if _KEYBOARD_INTERRUPT or code in (130, 143):
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(code)

@@ -282,8 +282,8 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
     task = tr.task  # the last round's: footholds re-taken on uneven ground, legs guarded (pdircol.refinement)
     traj = Trajectory.from_solution(tr, res.y)
     dense = traj.sample()
-    if errors is None:  # an interrupted first solve: its iterate's checks, no rollout (it is not a plan to use)
-        checks = traj.checks(task.friction, dense) | dict.fromkeys(ROLLOUT_CHECKS)
+    if errors is None:  # an interrupted first solve: its iterate is kept as it is, unchecked (it is not a plan to
+        checks = {"interrupted": True} | dict.fromkeys(ROLLOUT_CHECKS)  # use; the checks took 0.2 s of the exit)
         accurate = False
     else:
         checks = verify_trajectory(traj, task.friction, dense, errors)
