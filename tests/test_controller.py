@@ -125,9 +125,14 @@ def test_track_cli_writes_the_report_and_plot(jump_plan):
               "foot_slip_max_m", "tau_abs_max", "realtime_factor", "options"):  # fmt: skip
         assert k in m
     assert m["options"]["push"]["force"] == 100.0
+    assert m["options"]["body_contacts"] is True  # shins collide with the ground too, by default
     for k in ("base_pos_err_max_t", "base_rot_err_max_t"):  # when the worst error was, within the run
         assert 0.0 <= m[k] <= m["simulated_time_s"]
     assert (out / "track.png").stat().st_size > 20_000
+    fo = subprocess.run([sys.executable, "-m", "pdircol.cli", "track", str(out), "--feet-only-contacts", "-q",
+                         "--no-plot"], capture_output=True, text=True)  # fmt: skip
+    assert fo.returncode == 0, fo.stderr
+    assert json.loads((out / "track.json").read_text())["options"]["body_contacts"] is False
     bad = subprocess.run([sys.executable, "-m", "pdircol.cli", "track", str(out), "--push", "x"],
                          capture_output=True, text=True)  # fmt: skip
     assert bad.returncode == 2 and "Traceback" not in bad.stderr and "--push" in bad.stderr

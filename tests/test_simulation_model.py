@@ -169,10 +169,20 @@ def test_no_meshes_fallback(hyq, tmp_path, monkeypatch):
     assert sim.model.body_mass.sum() == pytest.approx(hyq.mass, rel=1e-12)
 
 
-def test_only_feet_collide(sim):
+def test_feet_and_body_collide_with_the_terrain_only(sim, hyq, cache):
     m = sim.model
     colliding = {g for g in range(m.ngeom) if m.geom_contype[g] or m.geom_conaffinity[g]}
-    assert colliding == set(sim.foot_geoms) | {sim.floor_geom}
+    assert colliding == set(sim.foot_geoms) | set(sim.body_geoms) | {sim.floor_geom}
+    robot = set(sim.foot_geoms) | set(sim.body_geoms)
+    # the robot's geoms collide with the terrain (contype 1, conaffinity 1 of the floor), not with one another
+    assert all(m.geom_contype[g] == 1 and m.geom_conaffinity[g] == 0 for g in robot)
+    assert m.geom_contype[sim.floor_geom] == 0 and m.geom_conaffinity[sim.floor_geom] == 1
+    for g in sim.body_geoms:
+        assert m.geom_condim[g] == 3 and m.body_mass[m.geom_bodyid[g]] >= 0
+        np.testing.assert_allclose(m.geom_friction[g], [SIM_FRICTION, 0.005, 0.0001])
+    fo = build_sim_model(hyq, cache_dir=cache, visuals=False, body_contacts=False)
+    assert {g for g in range(fo.model.ngeom) if fo.model.geom_contype[g] or fo.model.geom_conaffinity[g]} == (
+        set(fo.foot_geoms) | {fo.floor_geom})
     for g in sim.foot_geoms:
         assert m.geom_condim[g] == 3
         np.testing.assert_allclose(m.geom_friction[g], [SIM_FRICTION, 0.005, 0.0001])
@@ -219,14 +229,14 @@ def test_standing(sim, hyq):
     assert d.ncon == 4
 
 
-def test_the_legs_are_measured_against_the_terrain_not_collided(hyq, cache):
-    """The non-foot collision primitives (HyQ's lower-leg cylinders) are geoms without contact or mass; the run's
-    body-terrain clearance is their distance to the terrain: clear of the ground when standing, negative for a box
-    through the shin (which the simulation, like the plan, does not collide)."""
+def test_the_legs_are_measured_against_the_terrain(hyq, cache):
+    """The non-foot collision primitives (HyQ's lower-leg cylinders) are massless geoms; the run's body-terrain
+    clearance is their distance to the terrain: clear of the ground when standing, negative for a box through the
+    shin (measured with feet-only contacts, as in the plan's model, where nothing stops the shin)."""
     from pdircol.model.terrain import Box, Terrain
     from pdircol.sim.simulation import _BodyClearance
 
-    sim = build_sim_model(hyq, cache_dir=cache, visuals=False)
+    sim = build_sim_model(hyq, cache_dir=cache, visuals=False, body_contacts=False)
     m = sim.model
     names = sorted(m.geom(g).name for g in sim.body_geoms)
     assert names == [f"body/{leg}_lowerleg_0" for leg in ("lf", "lh", "rf", "rh")]
@@ -242,7 +252,7 @@ def test_the_legs_are_measured_against_the_terrain_not_collided(hyq, cache):
     foot = hyq.data.oMf[hyq.model.getFrameId("lf_foot")].translation
     mid = (knee + foot) / 2  # a thin 12 cm box through the middle of the left front shin
     box = Box((mid[0] - 0.01, mid[0] + 0.01), (mid[1] - 0.01, mid[1] + 0.01), float(mid[2]) + 0.02)
-    sim = build_sim_model(hyq, cache_dir=cache, visuals=False, terrain=Terrain(boxes=(box,)))
+    sim = build_sim_model(hyq, cache_dir=cache, visuals=False, terrain=Terrain(boxes=(box,)), body_contacts=False)
     d = mujoco.MjData(sim.model)
     sim.set_state(d, hyq.q_stand, np.zeros(hyq.nv))
     mujoco.mj_forward(sim.model, d)
@@ -251,3 +261,12 @@ def test_the_legs_are_measured_against_the_terrain_not_collided(hyq, cache):
     out = c.metrics()
     assert out["body_terrain_clearance_min_m"] < -0.005
     assert out["body_terrain_closest"] == {"geom": "lf_lowerleg_0", "t": 0.25}
+    # with body contacts (the default) the same shin is in contact with the box: MuJoCo pushes it out
+    sim = build_sim_model(hyq, cache_dir=cache, visuals=False, terrain=Terrain(boxes=(box,)))
+    d = mujoco.MjData(sim.model)
+    sim.set_state(d, hyq.q_stand, np.zeros(hyq.nv))
+    mujoco.mj_forward(sim.model, d)
+    shin = sim.model.geom("body/lf_lowerleg_0").id
+    hits = [c for c in d.contact[: d.ncon] if shin in (c.geom1, c.geom2)]
+    assert len(hits) >= 1 and all(c.dist < -0.005 for c in hits)
+    assert all({c.geom1, c.geom2} - {shin} <= set(sim.terrain_geoms) for c in hits)

@@ -113,6 +113,9 @@ def _parser() -> argparse.ArgumentParser:
     tr.add_argument("--controller", default="wbc", metavar="NAME",
                     help="wbc: the paper's feedback linearization (default); lqr: time-varying LQR along the plan in "
                     "the constraint-consistent subspace (beyond the paper; pdircol.control.lqr)")  # fmt: skip
+    tr.add_argument("--feet-only-contacts", action="store_true", help="only the feet collide with the terrain, as in "
+                    "the plan's model (default: shins, thighs and trunk too; their closest approach is measured "
+                    "either way)")  # fmt: skip
     tr.add_argument("--hold", type=float, default=1.0, help="seconds of holding the final posture (default 1)")
     tr.add_argument("--seed", type=int, default=0, help="seed of the noise")
     tr.add_argument("--no-plot", action="store_true", help="skip track.png")
@@ -306,7 +309,7 @@ def _cmd_track(args) -> int:
     opts = TrackOptions(
         mass_scale=args.mass_scale, friction=args.friction, push=Push.parse(args.push) if args.push else None,
         noise=args.noise, feedback=not args.no_feedback, seed=args.seed, hold=args.hold,
-        foot_placement=args.foot_placement, controller=args.controller,
+        foot_placement=args.foot_placement, controller=args.controller, body_contacts=not args.feet_only_contacts,
     )  # fmt: skip
     m = track(args.dir, opts, progress=not args.quiet, plot=not args.no_plot)
     off = m["base_pos_err_final_m"] > OFF_PLAN_M or m["base_rot_err_final_deg"] > OFF_PLAN_DEG
@@ -330,9 +333,10 @@ def _cmd_track(args) -> int:
               file=sys.stderr)  # fmt: skip
     closest = m.get("body_terrain_closest")
     if closest is not None and m["body_terrain_clearance_min_m"] < 0:
-        print(f"pdircol: note: {closest['geom']} passed {-1e3 * m['body_terrain_clearance_min_m']:.1f} mm into the "
-              f"terrain at t = {closest['t']:.2f} s (only the feet collide in the simulation; an accurate plan keeps "
-              "the lower legs, as tubes of the foot's radius, above it)", file=sys.stderr)  # fmt: skip
+        how = ("struck the terrain" if not args.feet_only_contacts else "passed")
+        print(f"pdircol: note: {closest['geom']} {how} {-1e3 * m['body_terrain_clearance_min_m']:.1f} mm into the "
+              f"terrain at t = {closest['t']:.2f} s (an accurate plan keeps the lower legs, as tubes of the foot's "
+              "radius, above it)", file=sys.stderr)  # fmt: skip
     return 1 if m["fell"] or off else 0
 
 

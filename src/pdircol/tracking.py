@@ -16,7 +16,8 @@ def track(source, opts: TrackOptions | None = None, progress: bool = True, plot:
     ``source``: a :class:`~pdircol.planner.Plan` (simulated from memory, nothing written) or a run directory with
     ``trajectory.npz`` (``track.json``, ``track.npz`` and, with ``plot``, ``track.png`` are written there).
     ``opts`` or keyword arguments: :class:`~pdircol.sim.simulation.TrackOptions` (``mass_scale``, ``friction``,
-    ``push``, ``noise``, ``feedback``, ``foot_placement``, ``controller``, ``seed``, ``hold``, ``gains``).
+    ``push``, ``noise``, ``feedback``, ``foot_placement``, ``controller``, ``seed``, ``hold``, ``body_contacts``,
+    ``gains``).
     """
     opts = opts or TrackOptions(**options)
     if not isinstance(source, str | Path):

@@ -15,7 +15,8 @@ everything that must agree with the Pinocchio model the planner uses is then ove
   MuJoCo does not move it to the inertial frame).
 * **Geometry.** The URDF's own geoms are dropped before parsing (MuJoCo cannot read ``.dae`` and does not know
   ``package://``). Instead, the geoms Pinocchio loaded are added: the foot spheres of ``robot.collision_model``
-  as the only colliding robot geoms, and the ``robot.visual_model`` shapes as non-colliding visuals (group 2),
+  and its other primitives (shins, thighs, trunk; ``body_contacts``) as the colliding robot geoms, and the
+  ``robot.visual_model`` shapes as non-colliding visuals (group 2),
   meshes exported once to binary STL in a cache directory. The physics never depends on the meshes; if they
   cannot be exported or compiled, the model is built without them (warning).
 
@@ -62,7 +63,7 @@ class SimModel:
     foot_radius: np.ndarray | None = None  # (nfeet,) radius of each foot sphere
     root_qpos_adr: int = 0
     root_dof_adr: int = 0
-    body_geoms: list[int] = field(default_factory=list)  # the robot's non-foot primitives (measured, not colliding)
+    body_geoms: list[int] = field(default_factory=list)  # the robot's non-foot primitives (colliding: body_contacts)
     terrain_geoms: list[int] = field(default_factory=list)  # the floor (or its tiles), boxes and ramps
 
     # state conversion ----------------------------------------------------------------------------------
@@ -144,6 +145,7 @@ def build_sim_model(
     cache_dir=None,
     terrain: Terrain = FLAT,
     visuals: bool = True,
+    body_contacts: bool = True,
 ) -> SimModel:
     """Compile a MuJoCo model of ``robot`` on ``terrain`` (default a flat floor; see the module docstring for what
     is matched).
@@ -152,18 +154,20 @@ def build_sim_model(
     ``mass_scale`` multiplies every body mass and inertia (model-mismatch experiments). Visual meshes are
     exported to STL in ``cache_dir`` (default ``~/.cache/pdircol/mujoco/<robot-name>/``) the first time; without
     ``visuals`` (a simulation that is not drawn) there are none: they neither collide nor carry mass (the bodies'
-    inertias are Pinocchio's), so the physics is the same.
+    inertias are Pinocchio's), so the physics is the same. ``body_contacts``: the robot's collision primitives other
+    than the feet (shins, thighs, trunk) collide with the terrain too; without, only the feet do, as in the plan.
     """
     directory = meshes.cache_dir(robot.name, cache_dir)
     try:
         spec, spheres, floor_z, _ = build_spec(robot, friction, timestep, mass_scale, solref, directory, visuals,
-                                               terrain)  # fmt: skip
+                                               terrain, body_contacts)  # fmt: skip
         mj_model = spec.compile()
     except Exception as exc:
         if "mesh" not in str(exc).lower() and "stl" not in str(exc).lower():
             raise
         warnings.warn(f"MuJoCo model of '{robot.name}' built without visual meshes: {exc}", stacklevel=2)
-        spec, spheres, floor_z, _ = build_spec(robot, friction, timestep, mass_scale, solref, directory, False, terrain)
+        spec, spheres, floor_z, _ = build_spec(robot, friction, timestep, mass_scale, solref, directory, False, terrain,
+                                               body_contacts)  # fmt: skip
         mj_model = spec.compile()
 
     names = robot.joint_names

@@ -64,6 +64,7 @@ class TrackOptions:
     controller: str = "wbc"  # "wbc": the paper's feedback linearization; "lqr": pdircol.control.lqr
     seed: int = 0
     hold: float = 1.0  # s of holding the final posture after the plan
+    body_contacts: bool = True  # shins, thighs, trunk collide with the terrain too (False: the feet only, as planned)
     gains: Gains = field(default_factory=Gains)
 
 
@@ -139,8 +140,8 @@ class _SlideMeter:
 
 class _BodyClearance:
     """The smallest distance between the robot's collision primitives other than its feet (legs, trunk) and the
-    terrain's geoms over a run (negative: into the terrain). The simulation, like the plan, has point feet and no
-    other contacts; this says where a leg would have struck a box's edge or the ground."""
+    terrain's geoms over a run (negative: into the terrain; with body contacts, by a contact's depth). It says
+    where a leg struck, or (feet-only contacts, as planned) would have struck, a box's edge or the ground."""
 
     RANGE = 0.05  # m: distances beyond are not resolved
 
@@ -169,7 +170,8 @@ def simulate(robot: Robot, ref: PlanReference, opts: TrackOptions, progress: boo
     """Run the plan in MuJoCo; returns ``(TrackLog, metrics dict)``. The actuators saturate at
     ``robot.tau_limit`` (the simulator model's control range, :meth:`SimModel.saturate`)."""
     sim = build_sim_model(robot, friction=opts.friction, timestep=1.0 / PD_RATE_HZ, mass_scale=opts.mass_scale,
-                          terrain=terrain, visuals=False)  # fmt: skip  (not drawn: the same physics, 2 s less on Go1)
+                          terrain=terrain, visuals=False,  # not drawn: the same physics, 2 s less on Go1
+                          body_contacts=opts.body_contacts)  # fmt: skip
     model = sim.model
     data = mujoco.MjData(model)
     if opts.controller not in CONTROLLERS:

@@ -129,18 +129,21 @@ def _add_visuals(spec: mujoco.MjSpec, bodies: dict, robot: Robot, directory: str
     return len(assets)
 
 
-BODY_GEOM_PREFIX = "body/"  # the robot's other collision primitives: measured against the terrain, not colliding
+BODY_GEOM_PREFIX = "body/"  # the robot's other collision primitives (legs, trunk)
 
 
-def _add_body_geoms(bodies: dict, robot: Robot, spheres) -> None:
+def _add_body_geoms(bodies: dict, robot: Robot, spheres, contact: dict | None) -> None:
     """The primitives (boxes, cylinders, capsules, spheres) of ``robot.collision_model`` other than the foot spheres,
-    as geoms that neither collide nor carry mass (group 3, not drawn): the simulation keeps point feet, as the plan
-    has them, and measures how close the legs and the trunk come to the terrain (:mod:`pdircol.sim.simulation`).
-    Meshes are left out."""
+    as massless geoms (group 3, not drawn). With ``contact`` (the feet's contact parameters) they collide with the
+    terrain as the feet do (not with each other): a shin that strikes a box's edge is stopped by it. Without, they
+    collide with nothing, as in the plan's model, which has point feet only. Either way the simulation measures how
+    close they come to the terrain (:mod:`pdircol.sim.simulation`). Meshes are left out."""
     if robot.collision_model is None:
         return
     feet = {(jid, tuple(np.round(pl.translation, 9))) for jid, pl, _ in spheres}
     kw = dict(contype=0, conaffinity=0, group=3, mass=0.0, density=0.0, rgba=np.array([0.0, 0.0, 0.0, 0.0]))
+    if contact is not None:
+        kw |= contact | {"contype": 1}
     for obj in robot.collision_model.geometryObjects:
         body, g = bodies.get(obj.parentJoint), obj.geometry
         kind = type(g).__name__
@@ -151,7 +154,8 @@ def _add_body_geoms(bodies: dict, robot: Robot, spheres) -> None:
         _add_primitive(body, g, name=f"{BODY_GEOM_PREFIX}{obj.name}", pos=pos, quat=quat, **kw)
 
 
-def build_spec(robot, friction, timestep, mass_scale, solref, directory, visuals: bool, terrain: Terrain = FLAT):
+def build_spec(robot, friction, timestep, mass_scale, solref, directory, visuals: bool, terrain: Terrain = FLAT,
+               body_contacts: bool = True):
     if robot.urdf_path is None or not os.path.isfile(robot.urdf_path):
         raise ValueError(f"robot '{robot.name}' has no URDF file; cannot build a MuJoCo model")
     spec = mujoco.MjSpec.from_string(_urdf_without_geometry(robot.urdf_path))
@@ -167,7 +171,7 @@ def build_spec(robot, friction, timestep, mass_scale, solref, directory, visuals
 
     bodies = _bodies_with_pinocchio_inertias(spec, robot, mass_scale)
     _add_actuators(spec, robot)
-    # Foot contact spheres: the only robot geoms that collide (with the floor only).
+    # Foot contact spheres (and, with body_contacts, the other primitives) collide with the terrain only.
     contact = dict(
         condim=3,
         friction=np.array([friction, 0.005, 0.0001]),
@@ -182,7 +186,7 @@ def build_spec(robot, friction, timestep, mass_scale, solref, directory, visuals
         bodies[jid].add_geom(name=f"{name}_contact", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[radius, 0, 0], pos=pos,
                              quat=quat, contype=1, conaffinity=0, group=0, rgba=np.array([0.1, 0.1, 0.1, 1.0]),
                              **contact)  # fmt: skip
-    _add_body_geoms(bodies, robot, spheres)
+    _add_body_geoms(bodies, robot, spheres, contact if body_contacts else None)
     # Floor: the planner's ground is z = 0 for the foot frames at q_stand. The sphere touches the ground with
     # its lowest point, so the plane is put through the lowest points of the foot spheres at q_stand, i.e.
     # z = -radius for HyQ (sphere centres = foot frames at z = 0).
