@@ -37,7 +37,7 @@ BEYOND = ["pace", "bound", "pronk", "anymal_trot", "anymal_jump", "go1_trot", "g
 TERRAIN = ["trot_onto_platform", "trot_over_beam", "jump_over_gap", "hop_onto_box", "hop_down_from_box",
            "trot_onto_ramp", "trot_up_stairs", "walk_up_stairs", "trot_up_ramp",
            "anymal_step", "trot_down_ramp", "trot_side_slope", "trot_onto_turned_platform",
-           "trot_over_blocks", "trot_over_hills", "walk_over_rough"]
+           "trot_over_blocks", "trot_over_hills", "walk_over_rough", "jump_over_gap_in_hills"]
 ALL = ["walk", "trot", "trot_t1", "trot_t2", "trot_t3", *JUMPS, *BEYOND, *TERRAIN]
 
 

@@ -9,7 +9,7 @@ import pytest
 
 from pdircol.errors import TaskError
 from pdircol.model.coordinates import to_pinocchio
-from pdircol.model.terrain import ELEVATION_TRUST, Elevation, Terrain
+from pdircol.model.terrain import EDGE_MARGIN, ELEVATION_TRUST, Elevation, Terrain
 from pdircol.ocp.footholds import RELINEARIZE_TOLERANCE, start_pose
 from pdircol.ocp.task import load_task, parse_task
 from pdircol.ocp.terrain_table import parse_terrain
@@ -102,12 +102,17 @@ def test_bad_elevation_maps_name_the_field(tmp_path):
                          ({"elevation": str(tmp_path / "none.npz")}, "terrain.elevation"),
                          ({"elevation": 3}, "terrain.elevation"),
                          ({"elevation": f, "ground": False}, "terrain.elevation"),
-                         ({"elevation": f, "gaps": [{"x": [0.3, 0.5]}]}, "terrain.gaps"),
                          ({"elevation": f, "boxes": [{"x": [0.3, 0.6], "y": [-1, 1], "height": 0.05}]},
                           "terrain.boxes[0]")]:  # fmt: skip
         with pytest.raises(TaskError) as e:
             parse_terrain(table)
         assert e.value.field == field, table
+    # gaps cut uneven ground as they cut flat ground: no surface (and no foothold) there
+    t = parse_terrain({"elevation": f, "gaps": [{"x": [0.3, 0.5]}]})
+    assert float(t.height(0.4, 0.0)) == -np.inf and t.surface(0.4, 0.0) is None
+    assert float(t.height(0.2, 0.0)) == pytest.approx(_bumps(0.2, 0.0), abs=1e-4)
+    r = t.region(0.2, 0.0)  # the tangent-plane square, kept EDGE_MARGIN from the gap
+    assert r.x[1] == pytest.approx(0.3 - EDGE_MARGIN) and r.x[0] == pytest.approx(0.2 - ELEVATION_TRUST)
     # a box above the map stands on it
     t = parse_terrain({"elevation": f, "boxes": [{"x": [0.3, 0.6], "y": [-1, 1], "height": 0.1}]})
     assert float(t.height(0.45, 0.0)) == 0.1 and float(t.height(0.2, 0.0)) == pytest.approx(_bumps(0.2, 0.0), abs=1e-4)
@@ -130,6 +135,36 @@ def test_the_simulator_height_field_is_the_planners_surface(hyq):
         if gid[0] == field[0]:  # (not a ray that hit the robot standing at the origin)
             errors.append(2.0 - dist - sim.floor_height - float(t.height(x, y)))
     assert len(errors) > 150 and np.max(np.abs(errors)) < 1e-4
+
+
+def test_a_gap_in_uneven_ground_is_a_trench_in_the_simulator(hyq):
+    """MuJoCo's height field has no holes: where a gap is, its samples lie GAP_DEPTH below the map's lowest (the
+    ground's tiles around it end there too), so a foot over the gap finds nothing to stand on; elsewhere the field
+    is the planner's surface, within one sample step of the gap's edges."""
+    from pdircol.model.terrain import GAP_DEPTH, Gap
+    from pdircol.sim.mujoco_model import build_sim_model
+    from pdircol.sim.spec import HFIELD_STEP
+
+    t = Terrain(gaps=(Gap((0.6, 0.8), (-np.inf, np.inf)),), elevation=_elevation())
+    sim = build_sim_model(hyq, terrain=t, visuals=False)
+    m, d = sim.model, mujoco.MjData(sim.model)
+    mujoco.mj_forward(m, d)
+    gid = np.array([-1], dtype=np.int32)
+    lowest = float(t.elevation.z.min())
+
+    def ground_at(x, y):
+        dist = mujoco.mj_ray(m, d, np.array([x, y, 2.0]), np.array([0.0, 0.0, -1.0]), None, 1, -1, gid)
+        return 2.0 - dist - sim.floor_height
+
+    for y in (-0.5, 0.0, 0.7):
+        assert ground_at(0.7, y) == pytest.approx(lowest - GAP_DEPTH, abs=1e-4)  # the trench's floor
+        for x in (0.6 - HFIELD_STEP, 0.8 + HFIELD_STEP, 0.3, 1.2):
+            assert ground_at(x, y) == pytest.approx(float(t.height(x, y)), abs=1e-4), (x, y)
+    xs, ys, z = t.ground_samples(pad=0.0, step=0.02, max_samples=20_000)  # the viewer's surface: the same trench
+    X, Y = np.meshgrid(xs, ys)
+    hole = t.gaps[0].contains(X, Y)
+    assert hole.any() and np.all(z[hole] == float(z[~hole].min()) - GAP_DEPTH)
+    np.testing.assert_allclose(z[~hole], t.elevation.height(X[~hole], Y[~hole]), atol=1e-12)
 
 
 def test_the_start_stands_on_uneven_ground_with_each_leg_reaching_it(tmp_path, hyq):
@@ -172,6 +207,28 @@ def test_trot_over_hills_lands_on_the_curved_ground_and_tracks(tmp_path):
     from pdircol.viz.viewer import write_viewer
 
     assert '"group":"terrain"' in write_viewer(tmp_path / "hills", fps=10).read_text()
+
+
+@pytest.mark.slow
+def test_jump_over_a_gap_in_uneven_ground_lands_beyond_it_and_tracks(tmp_path):
+    from pdircol import rundir
+    from pdircol.planner import plan
+    from pdircol.tracking import track
+
+    p = plan(load_task(ROOT / "tasks" / "jump_over_gap_in_hills.toml"), out=tmp_path / "gap", progress=False)
+    rep = rundir.read_report(tmp_path / "gap")
+    c = rep["checks"]
+    assert rep["converged"] and rep["accurate"]
+    assert c["foot_on_surface_error_max_m"] <= 1e-3 and c["penetration_max_dense"] <= 2e-4
+    traj = p.trajectory
+    (gap,) = traj.terrain.gaps
+    P = np.array([traj.robot.foot_positions(q) for q in traj.q])  # (K, feet, 3)
+    stance = traj.contact
+    assert np.all((P[..., 0][stance] < gap.x[0] - 0.05) | (P[..., 0][stance] > gap.x[1] + 0.05))  # never in it
+    assert np.all(P[-1, :, 0] > gap.x[1])  # all four feet end beyond it, on the curved ground
+    np.testing.assert_allclose(P[-1, :, 2], traj.terrain.height(P[-1, :, 0], P[-1, :, 1]), atol=1e-3)
+    m = track(tmp_path / "gap", progress=False, plot=False)  # MuJoCo: the gap is a trench in the height field
+    assert not m["fell"] and m["base_pos_err_final_m"] <= 0.05
 
 
 def test_relinearized_footholds_take_the_plane_where_the_feet_landed_in_ever_smaller_squares(tmp_path):

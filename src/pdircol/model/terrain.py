@@ -27,6 +27,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 EDGE_MARGIN = 0.06  # m, a foothold keeps this far from the edges of its surface (boxes and gaps)
+# m: where uneven ground has a gap, the simulator's height field (which has no holes) and the viewer's surface have a
+# trench this far below the map's lowest point instead (deeper than a leg reaches down from the surface around it)
+GAP_DEPTH = 1.0
 SMOOTH_WIDTH = 0.003  # m, the edge width of the smoothed box indicator
 SMOOTH_SHIFT = 10 * SMOOTH_WIDTH  # m, how far the smoothed box reaches beyond the true edge (indicator >= 0.99995)
 # m: on uneven ground (an elevation map) a foothold stays this close to the point its surface's tangent plane is
@@ -313,6 +316,19 @@ class Terrain:
     def tilted(self) -> bool:
         """Some surface is not level (a ramp, or uneven ground): friction cones about its normals."""
         return self.elevation is not None or any(b.rise for b in self.boxes)
+
+    def ground_samples(self, pad: float, step: float, max_samples: int):
+        """The uneven ground as a height field for the simulator and the viewer: :meth:`Elevation.samples`, with
+        the samples inside a gap :data:`GAP_DEPTH` below the lowest (a trench: the gap's walls lie within one
+        ``step`` of its edges, where no foothold is)."""
+        xs, ys, z = self.elevation.samples(pad=pad, step=step, max_samples=max_samples)
+        if self.gaps:
+            X, Y = np.meshgrid(xs, ys)
+            hole = np.zeros(z.shape, dtype=bool)
+            for g in self.gaps:
+                hole |= g.contains(X, Y)
+            z = np.where(hole, float(z.min()) - GAP_DEPTH, z)
+        return xs, ys, z
 
     def ground_height(self, px, py):
         """The ground's height (0, or the elevation's) and its gradient: ``(h, dh/dx, dh/dy)``."""

@@ -229,9 +229,6 @@ def parse_terrain(table: dict, path: str | None = None) -> Terrain:
         elevation = elevation_map(_map_file(table, "elevation", "hills.npz", path))
         if not ground:
             raise TaskError("terrain.elevation", "is the ground's shape; it needs ground = true")
-        if gaps or map_gaps:
-            raise TaskError("terrain.gaps", "not with an elevation map (the simulator's height field has no holes); "
-                            "drop the gaps or the elevation")  # fmt: skip
         for name, b in zip(names, boxes, strict=True):
             n = max(2, int(np.ceil(max(b.x[1] - b.x[0], b.y[1] - b.y[0]) / (elevation.dx / 2))) + 1)
             ux, uy = np.meshgrid(np.linspace(*b.x, n), np.linspace(*b.y, n))

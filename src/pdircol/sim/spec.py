@@ -289,7 +289,7 @@ def _add_floor(spec, floor_z: float, contact: dict, terrain: Terrain = FLAT) -> 
                                     pos=[(x[0] + x[1]) / 2, (y[0] + y[1]) / 2, floor_z - _TILE_DEPTH / 2],
                                     rgba=np.array([0.8, 0.8, 0.8, 1.0]), **world(-1))  # fmt: skip
     if terrain.elevation is not None:
-        _add_elevation(spec, terrain.elevation, floor_z, world(-1))
+        _add_elevation(spec, terrain, floor_z, world(-1))
 
     def colour(b):
         return meshes.terrain_rgba(b.top_max, terrain.top_max)
@@ -315,10 +315,11 @@ HFIELD_PAD = 1.0  # m beyond the map's grid, where the planner continues its edg
 HFIELD_MAX_SAMPLES = 400_000  # (a coarser grid beyond that)
 
 
-def _add_elevation(spec, elevation, floor_z: float, params: dict) -> None:
-    """Uneven ground as a MuJoCo height field sampled from the planner's smooth surface, on the floor. MuJoCo
-    scales the samples to [0, 1] itself: they are given so, and the geom placed at the lowest."""
-    xs, ys, z = elevation.samples(pad=HFIELD_PAD, step=HFIELD_STEP, max_samples=HFIELD_MAX_SAMPLES)
+def _add_elevation(spec, terrain: Terrain, floor_z: float, params: dict) -> None:
+    """Uneven ground as a MuJoCo height field sampled from the planner's smooth surface, on the floor, with a
+    trench where a gap is (:meth:`~pdircol.model.terrain.Terrain.ground_samples`). MuJoCo scales the samples to
+    [0, 1] itself: they are given so, and the geom placed at the lowest."""
+    xs, ys, z = terrain.ground_samples(pad=HFIELD_PAD, step=HFIELD_STEP, max_samples=HFIELD_MAX_SAMPLES)
     lo, span = float(z.min()), max(float(np.ptp(z)), 1e-6)
     spec.add_hfield(name="terrain_elevation", size=[(xs[-1] - xs[0]) / 2, (ys[-1] - ys[0]) / 2, span, 0.05],
                     nrow=len(ys), ncol=len(xs), userdata=((z - lo) / span).ravel().tolist())  # fmt: skip

@@ -244,7 +244,7 @@ def write_viewer(run_dir, fps: float = 50, max_triangles: int = 60000) -> Path:
             instances.append({"mesh": _add_mesh(mesh_list, *ramp), "color": list(colour), "group": "terrain"})
             blocks.append((_affine(np.eye(3), np.zeros(3)), colour))
     if plan.terrain.elevation is not None:  # uneven ground: its surface (2 cm triangles at most 20000 vertices)
-        xs, ys, z = plan.terrain.elevation.samples(pad=0.0, step=0.02, max_samples=20_000)
+        xs, ys, z = plan.terrain.ground_samples(pad=0.0, step=0.02, max_samples=20_000)
         colour = meshes.terrain_rgba(0.0, 1.0)
         instances.append({"mesh": _add_mesh(mesh_list, *meshes.height_surface(xs, ys, z)), "color": list(colour),
                           "group": "terrain"})  # fmt: skip
