@@ -180,19 +180,29 @@ def test_the_start_stands_on_uneven_ground_with_each_leg_reaching_it(tmp_path, h
     np.testing.assert_allclose(P[:, 2], heights, atol=1e-5)
 
 
+def _planned_on_uneven_ground(out, name):
+    """Plan the shipped task ``name`` into ``out``: converged, accurate, every stance foot on the surface (1 mm),
+    none below it (0.2 mm at the 250 Hz samples). Returns the plan and its report."""
+    from pdircol import rundir
+    from pdircol.planner import plan
+
+    p = plan(load_task(ROOT / "tasks" / f"{name}.toml"), out=out, progress=False)
+    rep = rundir.read_report(out)
+    c = rep["checks"]
+    assert rep["converged"] and rep["accurate"]
+    assert c["foot_on_surface_error_max_m"] <= 1e-3 and c["penetration_max_dense"] <= 2e-4
+    return p, rep
+
+
 @pytest.mark.slow
 def test_trot_over_hills_lands_on_the_curved_ground_and_tracks(tmp_path):
-    from pdircol import rundir
     from pdircol.planner import plan
     from pdircol.tracking import track
 
-    p = plan(load_task(ROOT / "tasks" / "trot_over_hills.toml"), out=tmp_path / "hills", progress=False)
-    rep = rundir.read_report(tmp_path / "hills")
+    p, rep = _planned_on_uneven_ground(tmp_path / "hills", "trot_over_hills")
     c = rep["checks"]
-    assert rep["converged"] and rep["accurate"]
     off = [r["foothold_off_surface_m"] for r in rep["refinement"]]
     assert off[0] > RELINEARIZE_TOLERANCE >= off[-1]  # a round re-took the planes where the feet landed
-    assert c["foot_on_surface_error_max_m"] <= 1e-3 and c["penetration_max_dense"] <= 2e-4
     assert c["friction_cone_margin_min"] >= 0.0  # about the true normals at the footholds
     traj = p.trajectory
     P = traj.robot.foot_positions(traj.q[0])
@@ -211,15 +221,9 @@ def test_trot_over_hills_lands_on_the_curved_ground_and_tracks(tmp_path):
 
 @pytest.mark.slow
 def test_jump_over_a_gap_in_uneven_ground_lands_beyond_it_and_tracks(tmp_path):
-    from pdircol import rundir
-    from pdircol.planner import plan
     from pdircol.tracking import track
 
-    p = plan(load_task(ROOT / "tasks" / "jump_over_gap_in_hills.toml"), out=tmp_path / "gap", progress=False)
-    rep = rundir.read_report(tmp_path / "gap")
-    c = rep["checks"]
-    assert rep["converged"] and rep["accurate"]
-    assert c["foot_on_surface_error_max_m"] <= 1e-3 and c["penetration_max_dense"] <= 2e-4
+    p, _ = _planned_on_uneven_ground(tmp_path / "gap", "jump_over_gap_in_hills")
     traj = p.trajectory
     (gap,) = traj.terrain.gaps
     P = np.array([traj.robot.foot_positions(q) for q in traj.q])  # (K, feet, 3)
