@@ -88,7 +88,10 @@ def test_bad_elevation_maps_name_the_field(tmp_path):
         "uneven": dict(x=np.r_[x[:-1], x[-1] + 0.01], y=y, z=z),
         "negative": dict(x=x, y=y, z=z - 1.0),
         "shape": dict(x=x, y=y, z=z[:-1]),
-        "nan": dict(x=x, y=y, z=np.where(z > 0.06, np.nan, z)),
+        "inf": dict(x=x, y=y, z=np.where(z > 0.06, np.inf, z)),
+        "all NaN": dict(x=x, y=y, z=np.full(z.shape, np.nan)),
+        "too many holes": dict(x=x, y=y, z=np.where((np.arange(len(x))[:, None] % 2 == 0)
+                                                    & (np.arange(len(y))[None, :] % 4 == 0), np.nan, z)),
         "missing": dict(x=x, z=z),
     }
     for name, arrays in cases.items():
@@ -116,6 +119,44 @@ def test_bad_elevation_maps_name_the_field(tmp_path):
     # a box above the map stands on it
     t = parse_terrain({"elevation": f, "boxes": [{"x": [0.3, 0.6], "y": [-1, 1], "height": 0.1}]})
     assert float(t.height(0.45, 0.0)) == 0.1 and float(t.height(0.2, 0.0)) == pytest.approx(_bumps(0.2, 0.0), abs=1e-4)
+
+
+def test_nan_heights_are_holes_cut_out_of_the_ground(tmp_path, hyq):
+    """An elevation map's NaN heights (a perception map's holes) are gaps: each NaN vertex's cell, merged into
+    rectangles; the smooth surface there is filled from the neighbours (the swing feet's clearance); MuJoCo has a
+    trench there and its flat tiles do not multiply with the holes."""
+    from pdircol.model.terrain import GAP_DEPTH
+    from pdircol.ocp.terrain_table import MAX_ELEVATION_HOLES, _rectangles
+    from pdircol.sim.mujoco_model import build_sim_model
+
+    mask = np.zeros((7, 6), dtype=bool)
+    mask[1:3, 1:4] = True  # a 2 x 3 block
+    mask[5, 0] = mask[5, 5] = True  # two single cells
+    rects = _rectangles(mask)
+    assert sorted(rects) == [(1, 2, 1, 3), (5, 5, 0, 0), (5, 5, 5, 5)]
+    cover = np.zeros_like(mask)
+    for a, b, c, d in rects:
+        cover[a : b + 1, c : d + 1] = True
+    assert np.array_equal(cover, mask)
+    x, y, z = _map()
+    holed = z.copy()
+    holed[24:28, 18:21] = np.nan  # x 0.20..0.35, y -0.10..0.00: one hole of 4 x 3 vertices
+    t = parse_terrain({"elevation": _write_map(tmp_path / "holed.npz", x=x, y=y, z=holed)})
+    (gap,) = t.gaps
+    assert gap.x == pytest.approx((0.175, 0.375)) and gap.y == pytest.approx((-0.125, 0.025))
+    assert t.surface(0.3, -0.05) is None and float(t.height(0.3, -0.05)) == -np.inf
+    assert float(t.height(0.5, 0.3)) == pytest.approx(_bumps(0.5, 0.3), abs=1e-4)  # untouched away from it
+    filled = t.elevation.z[24:28, 18:21]
+    assert np.all(np.isfinite(filled)) and z[23:29, 17:22].min() - 1e-12 <= filled.min() <= filled.max() <= (
+        z[23:29, 17:22].max() + 1e-12)
+    assert MAX_ELEVATION_HOLES >= 8
+    sim = build_sim_model(hyq, terrain=t, visuals=False)
+    m, d = sim.model, mujoco.MjData(sim.model)
+    mujoco.mj_forward(m, d)
+    assert len(sim.terrain_geoms) <= 9  # the height field and a ring of 8 tiles around it
+    gid = np.array([-1], dtype=np.int32)
+    dist = mujoco.mj_ray(m, d, np.array([0.3, -0.05, 2.0]), np.array([0.0, 0.0, -1.0]), None, 1, -1, gid)
+    assert 2.0 - dist - sim.floor_height < float(t.elevation.z.min()) - GAP_DEPTH + 0.01
 
 
 def test_the_simulator_height_field_is_the_planners_surface(hyq):
@@ -178,6 +219,12 @@ def test_the_start_stands_on_uneven_ground_with_each_leg_reaching_it(tmp_path, h
     heights = task.terrain.height(P[:, 0], P[:, 1])
     assert np.ptp(heights) > 0.01  # the feet stand at different heights (not one plane through them)
     np.testing.assert_allclose(P[:, 2], heights, atol=1e-5)
+    over_gap = parse_task({"name": "t", "robot": {"model": "hyq", "feet": ["lf_foot", "rf_foot", "lh_foot", "rh_foot"]},
+                           "phases": {"contacts": ["1111", "0000", "1111"]}, "goal": {"x": [0.2, math.inf]},
+                           "limits": {"torque": 120.0}, "terrain": {"elevation": f, "gaps": [{"x": [0.3, 0.45]}]}})
+    with pytest.raises(TaskError, match="lf_foot is over a gap") as e:  # the front feet stand at x = 0.37
+        start_pose(over_gap, hyq)
+    assert e.value.field == "terrain"
 
 
 def _planned_on_uneven_ground(out, name):

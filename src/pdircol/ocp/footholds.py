@@ -63,6 +63,10 @@ def onto_uneven_ground(terrain: Terrain, robot, s: np.ndarray) -> np.ndarray:
     A :class:`TaskError` if a leg cannot."""
     P = robot.foot_positions(to_pinocchio(s))
     h = terrain.height(P[:, 0], P[:, 1])
+    if not np.all(np.isfinite(h)):  # a gap (or a hole of the map) under a foot
+        j = int(np.argmin(np.isfinite(h)))
+        raise TaskError("terrain", f"the robot starts standing on uneven ground, but {robot.feet[j]} is over a gap "
+                        f"(x={P[j, 0]:.2f}, y={P[j, 1]:.2f}: no surface there); move [start] or the gap")
     (offset, slope, slope_y), *_ = np.linalg.lstsq(np.c_[np.ones(len(P)), P[:, :2]], h, rcond=None)
     out = onto_plane(terrain, robot, s, float(offset), float(slope), float(slope_y), check=False)
     joints = out[6:]

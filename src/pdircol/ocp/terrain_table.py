@@ -137,10 +137,14 @@ def height_map_blocks(file: str, f: str = "terrain.height_map") -> tuple[list[Bo
     return boxes, gaps
 
 
-def elevation_map(file: str, f: str = "terrain.elevation") -> Elevation:
+MAX_ELEVATION_HOLES = 32  # rectangles of NaN heights in an elevation map (each a gap the simulator's ground is cut at)
+
+
+def elevation_map(file: str, f: str = "terrain.elevation") -> tuple[Elevation, list[Gap]]:
     """Uneven ground from an npz file: ``x`` (nx) and ``y`` (ny) the vertices of a uniform grid (m, increasing by a
-    constant step), ``z`` (nx, ny) the ground's height at each (m, >= 0); a smooth surface through them
-    (:class:`~pdircol.model.terrain.Elevation`)."""
+    constant step), ``z`` (nx, ny) the ground's height at each (m, >= 0; NaN where there is none, as a perception
+    map has holes); a smooth surface through them (:class:`~pdircol.model.terrain.Elevation`) and the holes as gaps
+    (each NaN vertex's cell; the surface there filled from its neighbours, for the swing clearance)."""
     arrays = _read_grid(file, f, MAX_ELEVATION_SAMPLES, "samples")
     missing = [k for k in ("x", "y", "z") if k not in arrays]
     if missing:
@@ -153,9 +157,55 @@ def elevation_map(file: str, f: str = "terrain.elevation") -> Elevation:
         step = np.diff(a)
         if not (np.all(np.isfinite(a)) and np.all(step > 0) and np.ptp(step) <= 1e-9 * max(abs(step[0]), 1.0)):
             raise TaskError(f, f"the vertices {name} must be finite and evenly spaced, increasing")
-    if not np.all(np.isfinite(z)) or np.any(z < 0):
-        raise TaskError(f, "heights z must be finite and >= 0 (m; gaps go in [terrain] gaps)")
-    return Elevation(float(x[0]), float(y[0]), float(x[1] - x[0]), float(y[1] - y[0]), z.copy())
+    hole = np.isnan(z)
+    if np.any(np.isinf(z)) or np.any(z[~hole] < 0) or hole.all():
+        raise TaskError(f, "heights z must be >= 0 (m), NaN where there is no ground (a hole), not all NaN")
+    dx, dy = float(x[1] - x[0]), float(y[1] - y[0])
+    gaps = [Gap((float(x[a]) - dx / 2, float(x[b]) + dx / 2), (float(y[c]) - dy / 2, float(y[d]) + dy / 2))
+            for a, b, c, d in _rectangles(hole)]  # fmt: skip
+    if len(gaps) > MAX_ELEVATION_HOLES:
+        raise TaskError(f, f"its NaN heights make {len(gaps)} separate holes, at most {MAX_ELEVATION_HOLES}: fill the "
+                        "small ones (each hole is a gap the ground is cut at)")  # fmt: skip
+    return Elevation(float(x[0]), float(y[0]), dx, dy, _filled(z, hole)), gaps
+
+
+def _rectangles(mask: np.ndarray) -> list[tuple[int, int, int, int]]:
+    """Index rectangles ``(i0, i1, j0, j1)`` (inclusive) covering the True entries of ``mask (nx, ny)``: the runs
+    along y of each row i, merged with the same runs of the rows after it."""
+    out, open_ = [], {}  # open_: (j0, j1) -> i0 of a rectangle still growing
+    for i in range(mask.shape[0] + 1):
+        runs = set()
+        if i < mask.shape[0]:
+            row = np.r_[False, mask[i], False].astype(np.int8)
+            starts, ends = np.flatnonzero(np.diff(row) == 1), np.flatnonzero(np.diff(row) == -1) - 1
+            runs = set(zip(starts.tolist(), ends.tolist(), strict=True))
+        for run in list(open_):
+            if run not in runs:
+                out.append((open_.pop(run), i - 1, *run))
+        for run in runs - set(open_):
+            open_[run] = i
+    return out
+
+
+def _filled(z: np.ndarray, hole: np.ndarray) -> np.ndarray:
+    """``z`` with its ``hole`` entries filled, front by front, with the mean of their known 4-neighbours."""
+    z, todo = np.where(hole, 0.0, z), hole.copy()
+
+    def neighbour_sum(a):
+        s = np.zeros_like(a)
+        s[1:] += a[:-1]
+        s[:-1] += a[1:]
+        s[:, 1:] += a[:, :-1]
+        s[:, :-1] += a[:, 1:]
+        return s
+
+    while todo.any():
+        known = (~todo).astype(float)
+        n, total = neighbour_sum(known), neighbour_sum(z * known)
+        ready = todo & (n > 0)
+        z[ready] = total[ready] / n[ready]
+        todo &= ~ready
+    return z
 
 
 def _map_file(table: dict, key: str, example: str, path: str | None) -> str:
@@ -226,7 +276,8 @@ def parse_terrain(table: dict, path: str | None = None) -> Terrain:
         gaps.append(Gap(bounds(e.get("x"), f"{f}.x", False), bounds(e.get("y", [-INF, INF]), f"{f}.y", False)))
     elevation = None
     if "elevation" in table:
-        elevation = elevation_map(_map_file(table, "elevation", "hills.npz", path))
+        elevation, holes = elevation_map(_map_file(table, "elevation", "hills.npz", path))
+        map_gaps = map_gaps + holes
         if not ground:
             raise TaskError("terrain.elevation", "is the ground's shape; it needs ground = true")
         for name, b in zip(names, boxes, strict=True):

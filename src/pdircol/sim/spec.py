@@ -330,18 +330,31 @@ def _add_elevation(spec, terrain: Terrain, floor_z: float, params: dict) -> None
 
 
 def _ground_tiles(terrain: Terrain, extent: float = _GROUND_EXTENT):
-    """Rectangles ``(x, y)`` covering the ground within ``extent`` of the origin except the gaps."""
+    """Rectangles ``(x, y)`` covering the ground within ``extent`` of the origin except the gaps; on uneven ground
+    also except the height field's rectangle (the gaps inside it are its trenches), so that the tiles do not grow
+    with a map's holes."""
+    holes = [(g.x, g.y) for g in terrain.gaps]
+    if terrain.elevation is not None:
+        (x0, x1), (y0, y1) = terrain.elevation.x, terrain.elevation.y
+        field = ((x0 - HFIELD_PAD, x1 + HFIELD_PAD), (y0 - HFIELD_PAD, y1 + HFIELD_PAD))
+        holes = [h for h in holes if not _within(h, field)] + [field]
+
     def edges(axis):
         cuts = {-extent, extent}
-        for g in terrain.gaps:
-            cuts |= {float(np.clip(c, -extent, extent)) for c in getattr(g, axis)}
+        for h in holes:
+            cuts |= {float(np.clip(c, -extent, extent)) for c in h[axis]}
         return sorted(cuts)
 
-    xs, ys = edges("x"), edges("y")
+    xs, ys = edges(0), edges(1)
     tiles = []
     for x0, x1 in zip(xs[:-1], xs[1:], strict=True):
         for y0, y1 in zip(ys[:-1], ys[1:], strict=True):
-            cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
-            if x1 > x0 and y1 > y0 and not any(g.contains(cx, cy) for g in terrain.gaps):
+            centre = ((x0 + x1) / 2,) * 2, ((y0 + y1) / 2,) * 2
+            if x1 > x0 and y1 > y0 and not any(_within(centre, h) for h in holes):
                 tiles.append(((x0, x1), (y0, y1)))
     return tiles
+
+
+def _within(a, b) -> bool:
+    """Whether the rectangle ``a = (x, y)`` lies within the rectangle ``b`` (edges included)."""
+    return all(b[k][0] <= a[k][0] and a[k][1] <= b[k][1] for k in (0, 1))
