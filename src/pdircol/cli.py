@@ -333,10 +333,12 @@ def _cmd_track(args) -> int:
               file=sys.stderr)  # fmt: skip
     closest = m.get("body_terrain_closest")
     if closest is not None and m["body_terrain_clearance_min_m"] < 0:
-        how = ("struck the terrain" if not args.feet_only_contacts else "passed")
-        print(f"pdircol: note: {closest['geom']} {how} {-1e3 * m['body_terrain_clearance_min_m']:.1f} mm into the "
-              f"terrain at t = {closest['t']:.2f} s (an accurate plan keeps the lower legs, as tubes of the foot's "
-              "radius, above it)", file=sys.stderr)  # fmt: skip
+        depth = -1e3 * m["body_terrain_clearance_min_m"]
+        how = (f"passed {depth:.1f} mm into the terrain" if args.feet_only_contacts else
+               f"struck the terrain ({depth:.1f} mm deep)")  # fmt: skip
+        print(f"pdircol: note: {closest['geom']} {how} at t = {closest['t']:.2f} s (a plan on terrain keeps the "
+              "lower legs, as tubes of the foot's radius, above it; not the thighs or the trunk)",
+              file=sys.stderr)  # fmt: skip
     return 1 if m["fell"] or off else 0
 
 
