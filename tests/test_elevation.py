@@ -126,17 +126,17 @@ def test_nan_heights_are_holes_cut_out_of_the_ground(tmp_path, hyq):
     rectangles; the smooth surface there is filled from the neighbours (the swing feet's clearance); MuJoCo has a
     trench there and its flat tiles do not multiply with the holes."""
     from pdircol.model.terrain import GAP_DEPTH
-    from pdircol.ocp.terrain_table import MAX_ELEVATION_HOLES, _rectangles
+    from pdircol.ocp.terrain_table import MAX_ELEVATION_HOLES, _merged
     from pdircol.sim.mujoco_model import build_sim_model
 
     mask = np.zeros((7, 6), dtype=bool)
     mask[1:3, 1:4] = True  # a 2 x 3 block
     mask[5, 0] = mask[5, 5] = True  # two single cells
-    rects = _rectangles(mask)
-    assert sorted(rects) == [(1, 2, 1, 3), (5, 5, 0, 0), (5, 5, 5, 5)]
+    rects = _merged(mask, np.zeros(mask.shape))  # the height maps' merging, cells i0 <= i < i1
+    assert sorted(rects) == [(1, 3, 1, 4), (5, 6, 0, 1), (5, 6, 5, 6)]
     cover = np.zeros_like(mask)
     for a, b, c, d in rects:
-        cover[a : b + 1, c : d + 1] = True
+        cover[a:b, c:d] = True
     assert np.array_equal(cover, mask)
     x, y, z = _map()
     holed = z.copy()

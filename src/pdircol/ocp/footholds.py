@@ -49,7 +49,7 @@ def start_pose(task, robot) -> np.ndarray:
         s[5] += math.radians(task.start[2])
     if not task.terrain.flat:
         plane = plane_under(task.terrain, robot, s)
-        if isinstance(plane, str) and task.terrain.elevation is not None:  # (no gaps there: the feet's planes differ)
+        if isinstance(plane, str) and task.terrain.elevation is not None:  # feet on different planes, or a gap
             return onto_uneven_ground(task.terrain, robot, s)
         if isinstance(plane, str):
             raise TaskError("terrain", f"the robot starts standing, but {plane}; move the terrain or [start]")

@@ -161,30 +161,12 @@ def elevation_map(file: str, f: str = "terrain.elevation") -> tuple[Elevation, l
     if np.any(np.isinf(z)) or np.any(z[~hole] < 0) or hole.all():
         raise TaskError(f, "heights z must be >= 0 (m), NaN where there is no ground (a hole), not all NaN")
     dx, dy = float(x[1] - x[0]), float(y[1] - y[0])
-    gaps = [Gap((float(x[a]) - dx / 2, float(x[b]) + dx / 2), (float(y[c]) - dy / 2, float(y[d]) + dy / 2))
-            for a, b, c, d in _rectangles(hole)]  # fmt: skip
+    gaps = [Gap((float(x[a]) - dx / 2, float(x[b - 1]) + dx / 2), (float(y[c]) - dy / 2, float(y[d - 1]) + dy / 2))
+            for a, b, c, d in _merged(hole, np.zeros(hole.shape))]  # fmt: skip
     if len(gaps) > MAX_ELEVATION_HOLES:
         raise TaskError(f, f"its NaN heights make {len(gaps)} separate holes, at most {MAX_ELEVATION_HOLES}: fill the "
                         "small ones (each hole is a gap the ground is cut at)")  # fmt: skip
     return Elevation(float(x[0]), float(y[0]), dx, dy, _filled(z, hole)), gaps
-
-
-def _rectangles(mask: np.ndarray) -> list[tuple[int, int, int, int]]:
-    """Index rectangles ``(i0, i1, j0, j1)`` (inclusive) covering the True entries of ``mask (nx, ny)``: the runs
-    along y of each row i, merged with the same runs of the rows after it."""
-    out, open_ = [], {}  # open_: (j0, j1) -> i0 of a rectangle still growing
-    for i in range(mask.shape[0] + 1):
-        runs = set()
-        if i < mask.shape[0]:
-            row = np.r_[False, mask[i], False].astype(np.int8)
-            starts, ends = np.flatnonzero(np.diff(row) == 1), np.flatnonzero(np.diff(row) == -1) - 1
-            runs = set(zip(starts.tolist(), ends.tolist(), strict=True))
-        for run in list(open_):
-            if run not in runs:
-                out.append((open_.pop(run), i - 1, *run))
-        for run in runs - set(open_):
-            open_[run] = i
-    return out
 
 
 def _filled(z: np.ndarray, hole: np.ndarray) -> np.ndarray:
