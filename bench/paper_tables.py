@@ -73,7 +73,7 @@ def run(name: str, runs: Path) -> dict:
     if "foot_on_surface_error_max_m" in c:
         row.update(terrain=_terrain_cell(task.terrain), on_surface_m=c["foot_on_surface_error_max_m"],
                    penetration_m=max(c["penetration_max"], c["penetration_max_dense"]),
-                   clearance_m=c["swing_clearance_min_m"], leg_clearance_m=c.get("leg_clearance_min_m"))  # fmt: skip
+                   clearance_m=c["swing_clearance_min_m"], body_clearance_m=c.get("body_clearance_min_m"))  # fmt: skip
     if rep["converged"]:
         m = track(out, TrackOptions(), progress=False, plot=True)
         row.update(
@@ -214,12 +214,12 @@ def markdown(rows: dict) -> str:
     t5 = _table(
         "**Terrain** (each from the default guess; feet against the true terrain at knots and 250 Hz samples)",
         ["task", "terrain", "solve s", "iterations", "accurate", "stance foot off its surface mm",
-         "penetration mm", "min clearance in the air mm", "lower legs' min clearance mm", "rollout pos / vel",
+         "penetration mm", "min clearance in the air mm", "legs' and trunk's min clearance mm", "rollout pos / vel",
          "MuJoCo track"],
         TERRAIN, rows,
         lambda n, r: [r["terrain"], _fmt(r["solve_s"]), r["iterations"], _fmt(r["accurate"]),
                       f"{1e3 * r['on_surface_m']:.2f}", f"{1e3 * r['penetration_m']:.2f}",
-                      f"{1e3 * r['clearance_m']:.2f}", _fmt_mm(r.get("leg_clearance_m")), _rollout_cell(r),
+                      f"{1e3 * r['clearance_m']:.2f}", _fmt_mm(r.get("body_clearance_m")), _rollout_cell(r),
                       _track_cell(r)],
     )  # fmt: skip
     return "\n".join((t1 + t2 + t3 + t4 + t5)[1:]) + "\n"

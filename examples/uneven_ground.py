@@ -29,7 +29,7 @@ c = plan.report["checks"]
 off = [r["foothold_off_surface_m"] for r in plan.report["refinement"]]
 print(f"{plan.status}: {plan.report['iterations']} iterations in {len(off)} rounds; landing feet off the true "
       f"surface by {', '.join(f'{1e3 * o:.2f}' for o in off)} mm after each; stance feet within "
-      f"{1e3 * c['foot_on_surface_error_max_m']:.2f} mm of it, lower legs {1e3 * c['leg_clearance_min_m']:.0f} mm "
+      f"{1e3 * c['foot_on_surface_error_max_m']:.2f} mm of it, legs and trunk {1e3 * c['body_clearance_min_m']:.0f} mm "
       "above it")
 m = pdircol.track(plan, progress=False)
 print(f"MuJoCo: fell {m['fell']}, final base error {100 * m['base_pos_err_final_m']:.1f} cm")

@@ -1,38 +1,92 @@
-"""The lower legs against the terrain: their points and derivatives, and a plan whose shank would cut a box's edge."""
+"""The body against the terrain (pdircol.model.collision): its parts' points against coal's distances, their
+derivatives, and plans whose legs would cut a box's edge or the flat ground."""
 
 from pathlib import Path
 
+import coal
 import numpy as np
 import pinocchio as pin
 import pytest
 
+from pdircol.model.collision import LOWER_LEG_POINTS, BodyKinematics, body_parts
 from pdircol.model.coordinates import base_rates, from_pinocchio, to_pinocchio
-from pdircol.model.dynamics import LegKinematics
-from pdircol.model.feet import LOWER_LEG_POINTS, foot_radius, lower_leg_points
+from pdircol.model.feet import foot_radius
+from pdircol.model.robot import load_robot
+from pdircol.model.terrain import FLAT
 
 ROOT = Path(__file__).resolve().parents[1]
+A1_FEET = ["FL_foot", "FR_foot", "RL_foot", "RR_foot"]
 
 
-def test_lower_leg_points_run_from_the_knee_to_the_foot_and_their_derivatives_are_exact(hyq):
-    q = pin.randomConfiguration(hyq.model, -np.ones(hyq.model.nq), np.ones(hyq.model.nq))
-    q[:3] = [0.1, -0.2, 0.6]
-    kin = LegKinematics(hyq)
-    P = kin.evaluate(q[None], False)[0][0]  # (nfeet, points, 3)
-    data = hyq.model.createData()
-    pin.framesForwardKinematics(hyq.model, data, q)
-    for j, (jid, pts) in enumerate(lower_leg_points(hyq)):
-        knee, foot = data.oMi[jid].translation, data.oMf[hyq.foot_ids[j]].translation
-        assert len(pts) == LOWER_LEG_POINTS
-        np.testing.assert_allclose(P[j, 0], knee, atol=1e-12)  # the first point is the knee, the rest towards the foot
-        s = np.arange(LOWER_LEG_POINTS) / LOWER_LEG_POINTS
-        np.testing.assert_allclose(P[j], knee + s[:, None] * (foot - knee), atol=1e-12)
-    # derivatives in optimizer coordinates against central differences
+def _random_configurations(robot, n, seed=0):
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        q = pin.randomConfiguration(robot.model, -np.ones(robot.model.nq), np.ones(robot.model.nq))
+        q[:3] = [0.1, -0.2, 0.3 if robot.mass < 30 else 0.6]
+        q[3:7] = pin.Quaternion(pin.exp3(0.5 * rng.normal(size=3))).coeffs()
+        yield q
+
+
+@pytest.mark.parametrize("name, feet", [("a1", A1_FEET), ("hyq", ["lf_foot", "rf_foot", "lh_foot", "rh_foot"])])
+def test_body_parts_clear_flat_ground_as_coal_measures_their_primitives(name, feet):
+    """Each primitive's clearance above the ground (its points' balls against the plane one foot radius below the
+    foot centres' z = 0) against coal's distance from the shape to that half-space: never more (a cylinder's rims
+    are polygons around them), and less only by a cylinder's rim polygon (3.5 % of its radius, 1.6 mm on A1)."""
+    robot = load_robot(name, feet)
+    parts = body_parts(robot)
+    kinds = {type(o.geometry).__name__ for o in robot.collision_model.geometryObjects if o.name in
+             {p.name for p in parts}}  # fmt: skip
+    assert kinds >= ({"Box", "Cylinder"} if name == "a1" else {"Cylinder"})
+    assert not any(p.name.endswith("lower leg") for p in parts)  # every lower leg has a primitive of its own
+    kin = BodyKinematics(robot, parts)
+    gm = robot.collision_model
+    gd, data = gm.createData(), robot.model.createData()
+    ground = coal.Halfspace(np.array([0.0, 0.0, 1.0]), -foot_radius(robot))
+    n_compared = 0
+    for q in _random_configurations(robot, 10):
+        clear = kin.clearance(kin.evaluate(q[None], False)[0], FLAT)
+        pin.updateGeometryPlacements(robot.model, data, gm, gd, q)
+        for part, c in zip(parts, clear, strict=True):
+            gid = gm.getGeometryId(part.name)
+            M = gd.oMg[gid]
+            res = coal.DistanceResult()
+            d = coal.distance(gm.geometryObjects[gid].geometry, coal.Transform3s(M.rotation, M.translation), ground,
+                              coal.Transform3s(), coal.DistanceRequest(), res)  # fmt: skip
+            if d <= 0:  # coal reports an overlap's depth only approximately: both say it is in the ground
+                assert c <= 1e-9
+                continue
+            geom = gm.geometryObjects[gid].geometry
+            slack = 0.0355 * geom.radius if type(geom).__name__ == "Cylinder" else 1e-9
+            assert d - slack - 1e-9 <= c <= d + 1e-9, part.name
+            n_compared += 1
+    assert n_compared > 5 * len(parts)
+
+
+def test_a_lower_leg_without_a_primitive_is_a_tube_from_the_knee_to_the_foot_and_derivatives_are_exact():
+    solo = load_robot("solo12", ["FL_FOOT", "FR_FOOT", "HL_FOOT", "HR_FOOT"])
+    parts = body_parts(solo)  # Solo12's collision geometry is meshes only
+    assert [p.name for p in parts] == [f"{f} lower leg" for f in solo.feet]
+    kin = BodyKinematics(solo, parts)
+    q = next(_random_configurations(solo, 1, seed=3))
+    P = kin.evaluate(q[None], False)[0][0]
+    data = solo.model.createData()
+    pin.framesForwardKinematics(solo.model, data, q)
+    s = np.arange(LOWER_LEG_POINTS) / LOWER_LEG_POINTS
+    for j, part in enumerate(parts):
+        knee, foot = data.oMi[part.joint].translation, data.oMf[solo.foot_ids[j]].translation
+        np.testing.assert_allclose(P[j * LOWER_LEG_POINTS:(j + 1) * LOWER_LEG_POINTS],
+                                   knee + s[:, None] * (foot - knee), atol=1e-12)  # fmt: skip
+        np.testing.assert_allclose(part.radii, foot_radius(solo))
+    # derivatives in optimizer coordinates against central differences (A1: boxes and cylinders on every joint)
+    a1 = load_robot("a1", A1_FEET)
+    kin = BodyKinematics(a1, body_parts(a1))
+    q = next(_random_configurations(a1, 1, seed=4))
     s0 = from_pinocchio(q)
     p, J = kin.evaluate(q[None], True, Kinv=base_rates(s0[None, 3:6])[3])
-    np.testing.assert_allclose(p[0], P, atol=1e-12)
+    np.testing.assert_allclose(p[0], kin.evaluate(q[None], False)[0][0], atol=1e-12)
     eps = 1e-7
-    for c in range(hyq.nv):
-        d = np.zeros(hyq.nv)
+    for c in range(a1.nv):
+        d = np.zeros(a1.nv)
         d[c] = eps
         hi = kin.evaluate(to_pinocchio(s0 + d)[None], False)[0][0]
         lo = kin.evaluate(to_pinocchio(s0 - d)[None], False)[0][0]
@@ -41,17 +95,34 @@ def test_lower_leg_points_run_from_the_knee_to_the_foot_and_their_derivatives_ar
 
 @pytest.mark.slow
 def test_a_shank_that_cuts_the_beam_is_lifted_over_it(tmp_path):
-    """The trot over the 6 cm beam: its first plan swings the right front shank 1.5 cm into the beam's far edge;
-    the next round keeps the lower legs above the terrain (the feet's clearance field, widened by the foot's
-    radius), and the final plan clears it at every 250 Hz sample, still accurate."""
+    """The trot over the 6 cm beam: its first plan swings a front shank into the beam's far edge; the next round
+    keeps that shank above the terrain, and the final plan clears it at every 250 Hz sample, still accurate."""
     from pdircol import rundir
     from pdircol.ocp.task import load_task
     from pdircol.planner import plan
 
     p = plan(load_task(ROOT / "tasks" / "trot_over_beam.toml"), out=tmp_path / "beam", progress=False)
     rep = rundir.read_report(tmp_path / "beam")
-    legs = [r["leg_clearance_min_m"] for r in rep["refinement"]]
-    assert legs[0] < -0.01 and legs[-1] >= 0.0
-    assert rep["converged"] and rep["accurate"] and rep["checks"]["leg_clearance_min_m"] >= 0.0
-    assert p.task.guard_legs and "leg_clearance" in p.transcription.constraint_structure().names
-    assert foot_radius(p.robot) == pytest.approx(0.02175)
+    body = [r["body_clearance_min_m"] for r in rep["refinement"]]
+    assert body[0] < -0.005 and body[-1] >= -p.task.penetration_tolerance
+    assert rep["converged"] and rep["accurate"] and rep["checks"]["body_clearance_min_m"] >= -1e-4
+    assert p.task.guarded_parts and set(p.task.guarded_parts) <= {"lf_lowerleg_0", "rf_lowerleg_0"}
+    assert "body_clearance" in p.transcription.constraint_structure().names
+
+
+@pytest.mark.slow
+def test_a_bounding_a1_keeps_its_calves_out_of_flat_ground(tmp_path):
+    """A1's bound (a user task): its first plan sweeps the hind calves 13 mm into the flat ground; the next round
+    guards the parts that cut it, and the final plan keeps them above it at the knots (within 1 mm between them)."""
+    from pdircol import rundir
+    from pdircol.ocp.task import load_task
+    from pdircol.planner import plan
+
+    p = plan(load_task(ROOT / "bench" / "user_tasks" / "a1_bound.toml"), out=tmp_path / "bound", progress=False)
+    rep = rundir.read_report(tmp_path / "bound")
+    assert rep["refinement"][0]["body_clearance_min_m"] < -0.01
+    assert {"RL_calf_0", "RR_calf_0"} <= set(p.task.guarded_parts)
+    assert rep["converged"] and rep["accurate"] and rep["checks"]["body_clearance_min_m"] > -1e-3
+    kin = BodyKinematics(p.robot, [b for b in body_parts(p.robot) if b.name in p.task.guarded_parts])
+    knots = kin.clearance(kin.evaluate(p.trajectory.q, False)[0], FLAT)
+    assert knots.min() >= -p.task.penetration_tolerance - 1e-6

@@ -211,10 +211,12 @@ def _plan_into(args, task, out: Path, opts: dict) -> int:
 
         print(f"pdircol: the best iterate meets every constraint (within {SHOWN:g}); IPOPT stopped before it proved "
               "it optimal (a [cost] converges slowly with L-BFGS) and no refinement round followed", file=sys.stderr)
-    legs = rep["checks"].get("leg_clearance_min_m")
-    if legs is not None and legs < -result.task.penetration_tolerance:  # (the last round had no room to guard them)
-        print(f"pdircol: note: a lower leg cuts {-1e3 * legs:.1f} mm into the terrain (the refinement rounds ran out "
-              "before the legs were kept above it; [accuracy] max_rounds)", file=sys.stderr)  # fmt: skip
+    body = rep["checks"].get("body_clearance_min_m")
+    if body is not None and body < -result.task.penetration_tolerance:
+        part = rep["checks"]["body_clearance_part"]
+        why = ("between the knots, where it is kept above it" if part in result.task.guarded_parts else
+               "the refinement rounds ran out before it was kept above it; [accuracy] max_rounds")  # fmt: skip
+        print(f"pdircol: note: {part} cuts {-1e3 * body:.1f} mm into the terrain ({why})", file=sys.stderr)
     print(summary_line(rep, out))
     return 0 if rep["converged"] and rep["accurate"] else 1
 
@@ -336,9 +338,8 @@ def _cmd_track(args) -> int:
         depth = -1e3 * m["body_terrain_clearance_min_m"]
         how = (f"passed {depth:.1f} mm into the terrain" if args.feet_only_contacts else
                f"struck the terrain ({depth:.1f} mm deep)")  # fmt: skip
-        print(f"pdircol: note: {closest['geom']} {how} at t = {closest['t']:.2f} s (a plan on terrain keeps the "
-              "lower legs, as tubes of the foot's radius, above it; not the thighs or the trunk)",
-              file=sys.stderr)  # fmt: skip
+        print(f"pdircol: note: {closest['geom']} {how} at t = {closest['t']:.2f} s (a plan keeps the legs and "
+              "trunk above the terrain at its knots; off the plan, they may still strike)", file=sys.stderr)
     return 1 if m["fell"] or off else 0
 
 

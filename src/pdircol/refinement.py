@@ -2,8 +2,9 @@
 local error against the true constrained dynamics (:mod:`pdircol.accuracy`), split the intervals over the
 tolerance (:func:`pdircol.ocp.mesh.refine`) and re-solve from the previous solution, until accurate, out of rounds
 or out of time. On terrain the same rounds re-take the footholds' tangent planes on uneven ground where the feet
-landed (:func:`pdircol.ocp.footholds.relinearized`) and, once a plan's lower legs cut into the terrain, add the
-rows that keep them above it (:class:`pdircol.ocp.constraints.LegClearance`)."""
+landed (:func:`pdircol.ocp.footholds.relinearized`), and on any ground, once a plan puts a part of the body (a
+leg, the trunk: :mod:`pdircol.model.collision`) into the terrain, the rows that keep that part above it
+(:class:`pdircol.ocp.constraints.BodyClearance`)."""
 
 from __future__ import annotations
 
@@ -93,12 +94,15 @@ def solve_accurately(task: Task, robot: Robot, tr: Transcription, y0, options: d
         footholds, off = (relinearized(task.terrain, tr.task.footholds, tr.layout, robot, tr.split(res.y)[0])
                           if res.converged and task.terrain.elevation is not None else (None, 0.0))  # fmt: skip
         relinearize = off > RELINEARIZE_TOLERANCE
-        legs = (traj.leg_clearance(traj.sample()["q"]) if res.converged and not task.terrain.flat
-                else np.inf)  # fmt: skip
-        guard = legs < -task.penetration_tolerance and not tr.task.guard_legs
+        parts = traj.body_clearance(traj.sample()["q"]) if res.converged else {}
+        struck = sorted(n for n, c in parts.items() if c < -task.penetration_tolerance
+                        and n not in tr.task.guarded_parts)  # fmt: skip
+        guard = bool(struck)
+        closest = min(parts, key=parts.get) if parts else None
         rounds.append(_round_record(len(rounds), tr, res, errors, ratio, split)
                       | ({"foothold_off_surface_m": off} if task.terrain.elevation is not None else {})
-                      | ({"leg_clearance_min_m": legs} if np.isfinite(legs) else {}))  # fmt: skip
+                      | ({"body_clearance_min_m": parts[closest], "body_clearance_part": closest}
+                         if closest is not None else {}))  # fmt: skip
         if progress:
             print(_round_line(rounds[-1]), file=sys.stderr, flush=True)
         accurate = ratio.max(initial=0.0) <= 1.0
@@ -110,7 +114,7 @@ def solve_accurately(task: Task, robot: Robot, tr: Transcription, y0, options: d
                       flush=True)  # fmt: skip
             break
         t_build = time.perf_counter()
-        if accurate:  # only the footholds' planes move (uneven ground) or the legs get rows: the same mesh
+        if accurate:  # only the footholds' planes move (uneven ground) or body parts get rows: the same mesh
             mesh, y_next = tr.mesh, res.y
         else:
             mesh, y_next = refine(tr.mesh, tr.layout, res.y, tr.state_rates(res.y), ratio, task.uniform_dt)
@@ -121,14 +125,16 @@ def solve_accurately(task: Task, robot: Robot, tr: Transcription, y0, options: d
                       flush=True)  # fmt: skip
             break
         split = int(np.sum(ratio > 1.0))
-        changes = ({"footholds": footholds} if relinearize else {}) | ({"guard_legs": True} if guard else {})
+        changes = (({"footholds": footholds} if relinearize else {})
+                   | ({"guarded_parts": tuple(tr.task.guarded_parts) + tuple(struck)} if guard else {}))
         tr_next = tr.with_task(mesh, **changes) if changes else tr.with_mesh(mesh)
         if progress and relinearize:
             print(f"pdircol: a landing foot is {off * 1e3:.2f} mm off the uneven ground: its tangent plane is "
                   "re-taken where it landed", file=sys.stderr, flush=True)  # fmt: skip
         if progress and guard:
-            print(f"pdircol: a lower leg cuts {-legs * 1e3:.1f} mm into the terrain: the legs are kept above it "
-                  "from now on", file=sys.stderr, flush=True)  # fmt: skip
+            depth = -min(parts[n] for n in struck) * 1e3
+            print(f"pdircol: {', '.join(struck)} {'cut' if len(struck) > 1 else 'cuts'} into the terrain (up to "
+                  f"{depth:.1f} mm): kept above it from now on", file=sys.stderr, flush=True)  # fmt: skip
         res_next = solve(tr_next, y0=y_next, options=until_deadline(REFINE_START_OPTIONS | options),
                          progress=progress, build_start=t_build)  # fmt: skip
         if res_next.interrupted is not None:

@@ -194,8 +194,11 @@ class Trajectory:
             terrain = {}
         else:
             pen_knots, pen_dense, terrain = self._terrain_checks(P_knots, P_dense, dense["contact"])
-            terrain["leg_clearance_min_m"] = self.leg_clearance(dense["q"])
+        parts = self.body_clearance(dense["q"])
+        closest = min(parts, key=parts.get) if parts else None
         return terrain | {
+            "body_clearance_min_m": parts[closest] if parts else float("inf"),
+            "body_clearance_part": closest,
             "eta_max_nodes": eta_nodes,
             "eta_max_dense": eta_dense,
             "stance_foot_speed_max": speed,
@@ -231,18 +234,15 @@ class Trajectory:
         pd, on_d, air_d = gaps(P_dense, contact_dense)
         return pk, pd, {"foot_on_surface_error_max_m": max(on_k, on_d), "swing_clearance_min_m": air_d}
 
-    def leg_clearance(self, Q) -> float:
-        """The smallest clearance of the lower legs above the true terrain at the samples ``Q`` (negative: a leg cuts
-        into it): of the points of :func:`pdircol.model.feet.lower_leg_points`, tubes of the foot sphere's radius,
-        against the terrain's heights, which are those of a standing foot's centre (the ground itself is a radius
-        lower), the sides of boxes widened by the radius."""
-        from .model.dynamics import LegKinematics
-        from .model.feet import foot_radius
+    def body_clearance(self, Q) -> dict[str, float]:
+        """Each body part's smallest clearance above the true terrain at the samples ``Q`` (m; negative: the part
+        cuts into it), of the parts of :func:`pdircol.model.collision.body_parts` (legs, trunk) against the sharp
+        terrain (:meth:`pdircol.model.collision.BodyKinematics.clearance`)."""
+        from .model.collision import BodyKinematics, body_parts
 
-        swept = self.terrain.inflated(foot_radius(self.robot))
-        L = LegKinematics(self.robot).evaluate(Q, False)[0]
-        h = swept.height(L[..., 0], L[..., 1])
-        return float(np.min(np.where(np.isfinite(h), L[..., 2] - h, np.inf), initial=np.inf))
+        kin = BodyKinematics(self.robot, body_parts(self.robot))
+        clear = kin.clearance(kin.evaluate(Q, False)[0], self.terrain)
+        return {p.name: float(c) for p, c in zip(kin.parts, clear, strict=True)}
 
     def _stance_id(self, k, j):
         """Index of the stance interval of foot ``j`` that knot ``k`` is in (changes after each flight)."""

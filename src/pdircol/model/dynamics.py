@@ -240,38 +240,3 @@ class FootKinematics:
         P_s, W_s = (_base_to_optimizer(src, Kinv[:, None]) for src in (Jf, dv_dq))
         return p, vel, P_s, W_s, Jf
 
-
-class LegKinematics:
-    """Positions of the lower legs' points (:func:`pdircol.model.feet.lower_leg_points`) and their derivatives in
-    optimizer coordinates: ``p = o + R c`` of a point ``c`` fixed in its joint's frame ``(o, R)``, ``dp = J_lin -
-    [p - o]x J_ang`` from the joint's world-aligned Jacobian."""
-
-    def __init__(self, robot: Robot):
-        from .feet import lower_leg_points
-
-        self.robot, self.data = robot, robot.model.createData()
-        self.legs = lower_leg_points(robot)
-
-    def evaluate(self, Q: np.ndarray, derivatives: bool, Kinv=None):
-        """``Q (n, nq)`` -> ``p (n, nfeet, P, 3)``; with ``derivatives`` also ``dp/ds (n, nfeet, P, 3, nv)``
-        (``Kinv``: the base's, :func:`~pdircol.model.coordinates.base_rates`)."""
-        m, d = self.robot.model, self.data
-        n, nl, npt = len(Q), len(self.legs), len(self.legs[0][1])
-        p = np.empty((n, nl, npt, 3))
-        J = np.empty((n, nl, npt, 3, m.nv)) if derivatives else None
-        lwa = pin.LOCAL_WORLD_ALIGNED
-        for i in range(n):
-            if derivatives:
-                pin.computeJointJacobians(m, d, Q[i])
-            else:
-                pin.forwardKinematics(m, d, Q[i])
-            for j, (jid, pts) in enumerate(self.legs):
-                M = d.oMi[jid]
-                r = pts @ M.rotation.T  # p - o
-                p[i, j] = r + M.translation
-                if derivatives:
-                    Jj = pin.getJointJacobian(m, d, jid, lwa)
-                    J[i, j] = Jj[None, :3] - _cross_columns(r, np.broadcast_to(Jj[3:], (npt, 3, m.nv)))
-        if not derivatives:
-            return p, None
-        return p, _base_to_optimizer(J, Kinv[:, None, None])

@@ -51,20 +51,3 @@ def foot_radius(robot: Robot) -> float:
     if getattr(robot, "_foot_radius", None) is None:  # once per robot: a walk over its collision geometry
         robot._foot_radius = max(r for _, _, r in foot_spheres(robot, warn=False))
     return robot._foot_radius
-
-
-LOWER_LEG_POINTS = 8  # points along each lower leg (from its joint, not the foot itself): 4.3 cm apart on HyQ
-
-
-def lower_leg_points(robot: Robot) -> list[tuple[int, np.ndarray]]:
-    """Each foot's lower leg as a tube of the foot sphere's radius (:func:`foot_radius`) around the segment from
-    the origin of the foot frame's parent joint (the knee) to the foot frame: ``(joint, points (n, 3))`` in that
-    joint's frame, :data:`LOWER_LEG_POINTS` of them from the joint, evenly spaced, the foot left out (its sphere is
-    the foot's own)."""
-    s = np.arange(LOWER_LEG_POINTS) / LOWER_LEG_POINTS
-    out = []
-    for fid in robot.foot_ids:
-        frame = robot.model.frames[fid]
-        out.append((frame.parentJoint, s[:, None] * np.asarray(frame.placement.translation)[None, :]))
-    return out
-

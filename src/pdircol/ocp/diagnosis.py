@@ -20,6 +20,7 @@ MEANING = {
     "friction_knot": ("a contact force is in its friction cone at a knot", "N"),
     "friction_mid": ("a contact force is in its friction cone at a midpoint", "N"),
     "penetration": ("a foot is not below the terrain", "m"),
+    "body_clearance": ("a leg or the trunk is not below the terrain", "m"),
     "clearance": ("a swing foot is above the terrain", "m"),
     "clearance_mid": ("a swing foot is above the terrain at a midpoint", "m"),
     "stance_drift": ("a stance foot stays where it landed", "m"),

@@ -15,8 +15,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..model.collision import BodyKinematics
 from ..model.coordinates import base_rates, to_pinocchio_batch
-from ..model.dynamics import FootKinematics, ImpactMap, LegKinematics, PhaseDynamics
+from ..model.dynamics import FootKinematics, ImpactMap, PhaseDynamics
 from ..model.robot import Robot
 from .layout import Layout
 
@@ -46,7 +47,7 @@ class Evaluation:
     velK: np.ndarray  # (K, nf, 3) foot velocities
     impacts: dict  # boundary index -> ImpactMap values (v+, ...)
     pC: np.ndarray | None = None  # (M, nf, 3) foot positions at the interval midpoints (on terrain only)
-    legK: np.ndarray | None = None  # (K, nf, P, 3) the lower legs' points (on terrain only)
+    bodyK: np.ndarray | None = None  # (K, N, 3) the guarded body parts' points (pdircol.model.collision)
     # derivatives
     FK: np.ndarray | None = None  # (K, nx, nw) [df/dx df/du] at the knots
     LK: list | None = None  # per phase [dlam/dx dlam/du]
@@ -63,7 +64,7 @@ class Evaluation:
     D_r: np.ndarray | None = None
     D_dt: np.ndarray | None = None  # (M, nx)
     JC: np.ndarray | None = None  # (M, nf, 3, nv) d midpoint foot position / d s_c (on terrain only)
-    JlegK: np.ndarray | None = None  # (K, nf, P, 3, nv) d leg point / d s (on terrain only)
+    JbodyK: np.ndarray | None = None  # (K, N, 3, nv) d body point / d s
     memo: dict = field(default_factory=dict)  # shared intermediate results of the constraint sets at this y
 
     @property
@@ -94,7 +95,7 @@ class Evaluator:
         # (knot, foot) where a constraint needs the foot velocity's derivative w.r.t. s (set by the transcription)
         self.velocity_derivatives = np.zeros((layout.n_knots, layout.nfeet), dtype=bool)
         self.midpoint_feet = False  # also the feet at the interval midpoints (clearance over terrain)
-        self.legs: LegKinematics | None = None  # the lower legs' points at the knots (clearance over terrain)
+        self.body: BodyKinematics | None = None  # the guarded body parts' points at the knots
         self._key = None
         self._last = None
 
@@ -147,8 +148,8 @@ class Evaluator:
                         impacts)  # fmt: skip
         if self.midpoint_feet:
             ev.pC = self.kinematics.evaluate(Xc[:, :nv], Xc[:, nv:], False, q=qC)[0]
-        if self.legs is not None:
-            ev.legK = self.legs.evaluate(qK, False)[0]
+        if self.body is not None:
+            ev.bodyK = self.body.evaluate(qK, False)[0]
         return ev
 
     def _add_derivatives(self, ev: Evaluation) -> None:
@@ -181,8 +182,8 @@ class Evaluator:
             none = np.zeros((lay.n_intervals, lay.nfeet), dtype=bool)
             ev.JC = self.kinematics.evaluate(Xc[:, :nv], Xc[:, nv:], True, velocity_derivatives=none, q=ev.qC,
                                              Kinv=ev.base_C[3])[2]  # fmt: skip
-        if self.legs is not None:
-            ev.JlegK = self.legs.evaluate(qK, True, Kinv=Kinv)[1]
+        if self.body is not None:
+            ev.JbodyK = self.body.evaluate(qK, True, Kinv=Kinv)[1]
 
     def _chain_rule(self, ev: Evaluation) -> None:
         """Hermite-Simpson chain rule (in place): derivatives of ``x_c`` and of the defects w.r.t. ``w_l``,

@@ -36,7 +36,7 @@ class Order(IntEnum):
     FOOTHOLD = 12
     STATE_LIMIT = 13
     IMPULSE_CONE = 14
-    LEG_CLEARANCE = 15
+    BODY_CLEARANCE = 15
     USER = 20
 
 

@@ -65,7 +65,8 @@ class Task:
     terrain: Terrain = FLAT  # [terrain]: boxes and gaps (pdircol.model.terrain); flat ground by default
     start: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [start] x, y (m), yaw_deg: where the robot stands first
     footholds: dict | None = None  # on terrain: the region of every stance run (pdircol.ocp.footholds), resolved
-    guard_legs: bool = False  # on terrain: keep the lower legs above it (set once a plan's legs cut into it)
+    guarded_parts: tuple[str, ...] = ()  # the body parts kept above the terrain (pdircol.model.collision): those
+    # that a plan's earlier refinement round put into it
     derived: tuple[str, ...] = ()  # the options set by pdircol.ocp.defaults, not by the task file
     path: str | None = None
 

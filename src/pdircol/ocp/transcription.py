@@ -18,7 +18,7 @@ import dataclasses
 
 import numpy as np
 
-from ..model.dynamics import LegKinematics
+from ..model.collision import BodyKinematics, body_parts
 from ..model.robot import Robot
 from .bounds import Bounds
 from .constraints import ConstraintSet, paper_constraints
@@ -60,7 +60,8 @@ class Transcription:
                                                                           holds))  # fmt: skip
         self.evaluator = Evaluator(lay, robot)
         self.evaluator.midpoint_feet = not task.terrain.flat
-        self.evaluator.legs = LegKinematics(robot) if task.guard_legs and not task.terrain.flat else None
+        guarded = [p for p in body_parts(robot) if p.name in task.guarded_parts]
+        self.evaluator.body = BodyKinematics(robot, guarded) if guarded else None
         self.constraint_sets: list[ConstraintSet] = paper_constraints() + self.user_constraints
         groups = []
         for i, cs in enumerate(self.constraint_sets):
@@ -80,7 +81,7 @@ class Transcription:
 
     def with_task(self, mesh: Mesh | None = None, **changes) -> Transcription:
         """The same problem with some of the task's fields changed (the refinement loop's ``footholds``,
-        ``guard_legs``), on ``mesh`` (default its own)."""
+        ``guarded_parts``), on ``mesh`` (default its own)."""
         task = dataclasses.replace(self.task, **changes)
         return Transcription(task, self.robot, self.mesh if mesh is None else mesh, self.user_constraints,
                              self.user_costs)  # fmt: skip

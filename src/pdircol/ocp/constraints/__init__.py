@@ -13,7 +13,7 @@ from .boundaries import (
     PositionContinuity,
     TouchdownSpeed,
 )
-from .contact import FrictionCone, LegClearance, Penetration, StanceDrift, StanceSpeed, SwingHeight
+from .contact import BodyClearance, FrictionCone, Penetration, StanceDrift, StanceSpeed, SwingHeight
 from .dynamics import CollocationDefects
 from .goal import FinalEquilibrium
 from .limits import MidpointJointVelocity
@@ -27,13 +27,13 @@ def paper_constraints() -> list[ConstraintSet]:
         CollocationDefects(), PositionContinuity(), ImpactVelocity(), ImpulseBound(), LandingGuard(),
         LiftoffForce(), TouchdownSpeed(), FrictionCone(), Penetration(), StanceDrift(), StanceSpeed(),
         SwingHeight(), TotalTime(), UniformSteps(), PhaseDuration(), FinalEquilibrium(), FootholdRegions(),
-        MidpointJointVelocity(), ImpulseFriction(), LegClearance(),
+        MidpointJointVelocity(), ImpulseFriction(), BodyClearance(),
     ]  # fmt: skip
 
 
 __all__ = [
-    "CollocationDefects", "ConstraintSet", "FinalEquilibrium", "FootholdRegions", "FrictionCone", "ImpactVelocity",
-    "ImpulseBound", "ImpulseFriction", "LandingGuard", "LegClearance", "LiftoffForce", "MidpointJointVelocity",
+    "BodyClearance", "CollocationDefects", "ConstraintSet", "FinalEquilibrium", "FootholdRegions", "FrictionCone",
+    "ImpactVelocity", "ImpulseBound", "ImpulseFriction", "LandingGuard", "LiftoffForce", "MidpointJointVelocity",
     "Penetration", "PhaseDuration", "PositionContinuity", "StanceDrift", "StanceSpeed", "SwingHeight", "TotalTime",
     "TouchdownSpeed", "UniformSteps", "paper_constraints",
 ]  # fmt: skip

@@ -1,11 +1,13 @@
 """Contact: friction cones (eq. 24-25) on the forces recovered from state and torque, no ground penetration
-(eq. 26; on terrain the lower legs too), stance feet at their touchdown point and still, swing feet lifted."""
+(eq. 26; the legs and trunk too, where a plan put them into it), stance feet at their touchdown point and still,
+swing feet lifted."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from ...model.feet import LOWER_LEG_POINTS, foot_radius
+from ...model.collision import BodyKinematics, body_parts
+from ...model.feet import foot_radius
 from ...model.friction import smoothed_cone
 from ...model.terrain import slope_frame
 from ..footholds import foothold_of, knot_surfaces, neighbour_heights, stance_friction
@@ -193,27 +195,37 @@ class _Clearance:
         return J[:, 2] - hx[:, None] * J[:, 0] - hy[:, None] * J[:, 1]
 
 
-class LegClearance(ConstraintSet):
-    """On terrain: the lower legs (tubes of the foot's radius about the segment from the knee to the foot,
-    :func:`pdircol.model.feet.lower_leg_points`) stay above the terrain's clearance field at every knot, as the feet
-    in the air do (eq. 26 for the legs, beyond the paper: a swinging shank would otherwise cut through a box's edge;
-    the shipped trot over the beam did, by 1.5 cm, for 0.37 s). Only once a plan's legs cut into the terrain
-    (``task.guard_legs``, set by :mod:`pdircol.refinement`): from the start these rows cost the stairs trot its
-    iteration limit."""
+class BodyClearance(ConstraintSet):
+    """The guarded parts of the body (:mod:`pdircol.model.collision`: legs, trunk, as balls) stay above the
+    terrain's clearance field at every knot, as the feet in the air do (eq. 26 for the body, beyond the paper: a
+    swinging shank would otherwise cut through a box's edge, as the shipped trot over the beam's did by 1.5 cm, and a
+    bounding A1's calves into flat ground by 13 mm). A ball of radius ``rho`` against the
+    terrain widened by ``rho``, whose heights are a standing foot sphere's centre's: ``z - h_rho(x, y) + r_foot -
+    rho >= -tol``. Only the parts a plan's earlier round put into the terrain (``task.guarded_parts``, set by
+    :mod:`pdircol.refinement`): from the start, the lower legs' rows alone cost the stairs trot its iteration
+    limit. Measured and not kept: the same rows at the interval midpoints (A1's bound 288 iterations, 50 s, instead
+    of 55, 3.3 s)."""
 
-    name = "leg_clearance"
+    name = "body_clearance"
 
     def groups(self, layout, task, robot):
-        if task.terrain.flat or not task.guard_legs:
+        if not task.guarded_parts:
             return []
-        K, nf, npt = layout.n_knots, layout.nfeet, LOWER_LEG_POINTS
-        kk, jj, ii = (a.ravel() for a in np.meshgrid(np.arange(1, K), np.arange(nf), np.arange(npt), indexing="ij"))
-        swept = task.terrain.inflated(foot_radius(robot))  # the tubes' axes clear the boxes' sides by the radius
-        legs = _Clearance(swept, "leg_clearance", lambda ev: ev.legK[kk, jj, ii], lambda ev: ev.JlegK[kk, jj, ii])
-        return [Group("leg_clearance", [(Order.LEG_CLEARANCE, int(k), int(j), int(i)) for k, j, i in
-                                        zip(kk, jj, ii, strict=True)], 1,
-                      -task.penetration_tolerance, np.inf, lambda ev: legs.value(ev)[:, None],
-                      [(layout.s_cols[kk], lambda ev: legs.row(ev)[:, None, :])])]  # fmt: skip
+        kin = BodyKinematics(robot, [p for p in body_parts(robot) if p.name in task.guarded_parts])
+        offset = foot_radius(robot) - kin.radius
+        out = []
+        for rho in np.unique(kin.radius):
+            swept = task.terrain.inflated(float(rho))
+            points = np.flatnonzero(kin.radius == rho)
+            kk, ii = (a.ravel() for a in np.meshgrid(np.arange(1, layout.n_knots), points, indexing="ij"))
+            knots = _Clearance(swept, f"body_clearance_{rho:g}", lambda ev, kk=kk, ii=ii: ev.bodyK[kk, ii],
+                               lambda ev, kk=kk, ii=ii: ev.JbodyK[kk, ii])  # fmt: skip
+            out.append(Group("body_clearance", [(Order.BODY_CLEARANCE, int(k), int(i)) for k, i in
+                                                zip(kk, ii, strict=True)], 1,
+                             -task.penetration_tolerance - offset[ii, None], np.inf,
+                             lambda ev, c=knots: c.value(ev)[:, None],
+                             [(layout.s_cols[kk], lambda ev, c=knots: c.row(ev)[:, None, :])]))  # fmt: skip
+        return out
 
 
 class StanceDrift(ConstraintSet):
