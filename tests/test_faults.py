@@ -106,6 +106,7 @@ OPTION_CASES = [  # (argv with GOOD / CORRUPT / EMPTY / TASK / FILE placeholders
     (["plan", "TASK", "--out", "GOOD", "-q", "--max-time", "0"], "--max-time"),
     (["plan", "TASK", "--out", "GOOD", "-q", "--ipopt", "tol"], "--ipopt"),
     (["plan", "TASK", "--out", "GOOD", "-q", "--ipopt", "tol=-1"], "IPOPT option tol=-1"),
+    (["plan", "TASK", "--out", "GOOD", "-q", "--ipopt", "linear_solver=ma27"], "linear_solver='ma27'"),
     (["plan", "TASK", "--out", "FILE", "-q"], "--out"),
     (["plan", "TASK", "--out", "GOOD", "-q", "--warm-start", "EMPTY/nope.npz"], "--warm-start"),
     (["plan", "TASK", "--out", "GOOD", "-q", "--warm-start", "CORRUPT/trajectory.npz"], "not a readable npz file"),

@@ -45,9 +45,10 @@ def _line(a, b, spacing: float = POINT_SPACING) -> np.ndarray:
 
 def shape_points(geometry) -> tuple[np.ndarray, np.ndarray] | None:
     """``(points (n, 3) in the geometry's frame, radii (n,))`` of a coal sphere, capsule, cylinder or box (None for
-    other shapes; a cylinder and a capsule have their axis along z, a box its half sides ``halfSide``). The union of
-    the points' balls covers the shape's lowest point on any plane below it to within :data:`POINT_SPACING` on a
-    box's edges and exactly elsewhere, a cylinder's rims conservatively (by at most 3.5 % of its radius)."""
+    other shapes; a cylinder and a capsule have their axis along z, a box its half sides ``halfSide``). Over a plane
+    the lowest ball reaches as low as the shape: exactly for spheres, capsules and boxes (a vertex), for cylinders
+    up to 3.5 % of the radius lower (the rims' polygons); along edges and axes the points are at most
+    :data:`POINT_SPACING` apart, for a terrain's edges."""
     kind = type(geometry).__name__
     if kind == "Sphere":
         return np.zeros((1, 3)), np.array([float(geometry.radius)])

@@ -250,6 +250,12 @@ def solve(tr: Transcription, y0: np.ndarray | None = None, options: dict | None 
     y = np.asarray(z) * cb.scale
     code = int(info["status"])
     status = STATUS.get(code, str(code))
+    if code == -12 and interrupts.signal is None:  # set without complaint, refused when IPOPT starts
+        given = ", ".join(f"{k}={v!r}" for k, v in (options or {}).items()
+                          if DEFAULT_OPTIONS.get(k) != v and k != "max_wall_time")  # (the planner's own)
+        raise PdircolError(f"IPOPT options: IPOPT refused them when it started (Invalid_Option; of the options given: "
+                           f"{given or 'none'}), e.g. a linear_solver this build lacks (it has mumps); change or "
+                           "remove it (--ipopt, [solver] ipopt)")  # fmt: skip
     g = np.asarray(info["g"])
     viol = float(max(np.max(cb.cl - g, initial=0.0), np.max(g - cb.cu, initial=0.0)))
     converged = code in (0, 1)
