@@ -154,6 +154,27 @@ def terrain_penetration(traj, samples: int = TERRAIN_SAMPLES) -> np.ndarray:
     return np.maximum(out, 0.0)
 
 
+def body_penetration(traj, parts, samples: int = TERRAIN_SAMPLES) -> np.ndarray:
+    """``(M,)``: how deep any of the body ``parts`` (:mod:`pdircol.model.collision`) goes into the true terrain
+    along each interval's collocation spline, at ``samples - 1`` points inside it (m, >= 0): the rows that keep a
+    guarded part above the terrain hold at the knots only (:class:`pdircol.ocp.constraints.BodyClearance`)."""
+    from .model.collision import BodyKinematics
+    from .ocp.spline import hermite
+
+    left = _intervals(traj)
+    if not parts or not len(left):
+        return np.zeros(len(left))
+    kin, nv = BodyKinematics(traj.robot, parts), traj.robot.nv
+    S, F, _ = traj.knot_rates()
+    X = np.concatenate([S, traj.v], axis=1)
+    h = traj.t[left + 1] - traj.t[left]
+    xs = np.concatenate([hermite(X[left], F[left], X[left + 1], F[left + 1], h[:, None], i / samples)
+                         for i in range(1, samples)])  # fmt: skip
+    Q = np.array([to_pinocchio(x[:nv]) for x in xs])
+    depth = -kin.point_clearance(kin.evaluate(Q, False)[0], traj.terrain).min(axis=1)  # (M (samples - 1),)
+    return np.maximum(depth.reshape(samples - 1, len(left)).max(axis=0), 0.0)
+
+
 def quadrature_errors(traj) -> IntervalErrors:
     """Betts' estimate: ``e = int |x_s' - f(x_s, u)| dt ~ h/3 (r(1/4) + r(3/4))`` per interval (Simpson on the
     quarter points, the residual ``r`` being 0 at both knots and at the midpoint), mapped to the same physical

@@ -15,7 +15,8 @@ import time
 
 import numpy as np
 
-from .accuracy import IntervalErrors, rollout_errors, terrain_penetration
+from .accuracy import IntervalErrors, body_penetration, rollout_errors, terrain_penetration
+from .model.collision import body_parts
 from .model.robot import Robot
 from .ocp.budget import mesh_too_large
 from .ocp.footholds import RELINEARIZE_TOLERANCE, relinearized
@@ -33,11 +34,15 @@ REFINE_START_OPTIONS = {"mu_init": 1e-4, "bound_push": 1e-4, "bound_frac": 1e-4,
 
 
 def interval_ratios(task: Task, traj: Trajectory, errors: IntervalErrors) -> np.ndarray:
-    """Per interval, the error over its tolerance (<= 1: accurate): the rollout errors and, on terrain, how deep a
-    foot cuts into it between the collocation points (tolerance ``2 limits.penetration_tolerance``, 0.2 mm)."""
+    """Per interval, the error over its tolerance (<= 1: accurate): the rollout errors and how deep a foot (on
+    terrain) or a guarded body part cuts into the terrain between the collocation points (tolerance ``2
+    limits.penetration_tolerance``, 0.2 mm)."""
     ratio = errors.ratio(task.accuracy)
     if not task.terrain.flat:
         ratio = np.maximum(ratio, terrain_penetration(traj) / (2 * task.penetration_tolerance))
+    if task.guarded_parts:
+        parts = [p for p in body_parts(traj.robot) if p.name in task.guarded_parts]
+        ratio = np.maximum(ratio, body_penetration(traj, parts) / (2 * task.penetration_tolerance))
     return ratio
 
 
@@ -90,7 +95,7 @@ def solve_accurately(task: Task, robot: Robot, tr: Transcription, y0, options: d
             break
         traj = Trajectory.from_solution(tr, res.y)
         errors = rollout_errors(traj)
-        ratio = interval_ratios(task, traj, errors)
+        ratio = interval_ratios(tr.task, traj, errors)
         footholds, off = (relinearized(task.terrain, tr.task.footholds, tr.layout, robot, tr.split(res.y)[0])
                           if res.converged and task.terrain.elevation is not None else (None, 0.0))  # fmt: skip
         relinearize = off > RELINEARIZE_TOLERANCE

@@ -144,16 +144,20 @@ class BodyKinematics:
         J = Jp[:, :, :3] - _cross_columns(r, Jp[:, :, 3:])
         return p, _base_to_optimizer(J, Kinv[:, None])
 
-    def clearance(self, P: np.ndarray, terrain) -> np.ndarray:
-        """Each part's smallest clearance above the true ``terrain`` (negative: into it) over the point positions
+    def point_clearance(self, P: np.ndarray, terrain) -> np.ndarray:
+        """``(n, N)``: each point's clearance above the true ``terrain`` (negative: into it) at the positions
         ``P (n, N, 3)``: a point of radius ``rho`` against the terrain's boxes widened by ``rho``, whose heights are
-        those of a standing foot sphere's centre (the ground itself one foot radius lower). Points over a gap do not
-        count."""
-        out = np.full(len(self.parts), np.inf)
+        those of a standing foot sphere's centre (the ground itself one foot radius lower); inf over a gap."""
+        out = np.empty(P.shape[:2])
         offset = foot_radius(self.robot) - self.radius  # (N,)
         for rho in np.unique(self.radius):
             sel = self.radius == rho
             h = terrain.inflated(float(rho)).height(P[:, sel, 0], P[:, sel, 1])
-            c = np.where(np.isfinite(h), P[:, sel, 2] - h + offset[sel], np.inf).min(axis=0, initial=np.inf)
-            np.minimum.at(out, self.part_of[sel], c)
+            out[:, sel] = np.where(np.isfinite(h), P[:, sel, 2] - h + offset[sel], np.inf)
+        return out
+
+    def clearance(self, P: np.ndarray, terrain) -> np.ndarray:
+        """Each part's smallest :meth:`point_clearance` over the positions ``P (n, N, 3)``."""
+        out = np.full(len(self.parts), np.inf)
+        np.minimum.at(out, self.part_of, self.point_clearance(P, terrain).min(axis=0, initial=np.inf))
         return out

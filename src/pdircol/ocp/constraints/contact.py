@@ -203,8 +203,9 @@ class BodyClearance(ConstraintSet):
     terrain widened by ``rho``, whose heights are a standing foot sphere's centre's: ``z - h_rho(x, y) + r_foot -
     rho >= -tol``. Only the parts a plan's earlier round put into the terrain (``task.guarded_parts``, set by
     :mod:`pdircol.refinement`): from the start, the lower legs' rows alone cost the stairs trot its iteration
-    limit. Measured and not kept: the same rows at the interval midpoints (A1's bound 288 iterations, 50 s, instead
-    of 55, 3.3 s)."""
+    limit. Between the knots the refinement splits the intervals a guarded part dips in
+    (:func:`pdircol.accuracy.body_penetration`); measured and not kept instead: the same rows at the interval
+    midpoints (A1's bound 288 iterations, 50 s; with the splits 193, 14 s)."""
 
     name = "body_clearance"
 
