@@ -326,6 +326,12 @@ def _cmd_track(args) -> int:
         f"{m['base_rot_err_max_deg']:.1f} deg), foot slip {m['foot_slip_max_m'] * 1000:.1f} mm, "
         f"max |tau| {m['tau_abs_max']:.0f} Nm, real-time factor {m['realtime_factor']:.1f} -> {args.dir}/track.json"
     )
+    if m["fell"]:
+        others = [f"--controller {c}" for c in CONTROLLERS if c != args.controller]
+        others += [] if args.foot_placement else ["--foot-placement"]
+        print(f"pdircol: note: it fell at t = {m['simulated_time_s']:.2f} s (base rotation error up to "
+              f"{m['base_rot_err_max_deg']:.0f} deg); {' or '.join(others)} may hold it (bench/controllers.md "
+              "compares them over 136 tasks)", file=sys.stderr)  # fmt: skip
     if not m["fell"] and not off and (m["base_pos_err_max_m"] > OFF_PLAN_M or m["base_rot_err_max_deg"] > OFF_PLAN_DEG):
         worst = (f"{m['base_rot_err_max_deg']:.1f} deg at t = {m['base_rot_err_max_t']:.2f} s"
                  if m["base_rot_err_max_deg"] > OFF_PLAN_DEG else
