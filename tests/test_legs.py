@@ -127,3 +127,24 @@ def test_a_bounding_a1_keeps_its_calves_out_of_flat_ground(tmp_path):
     kin = BodyKinematics(p.robot, [b for b in body_parts(p.robot) if b.name in p.task.guarded_parts])
     knots = kin.clearance(kin.evaluate(p.trajectory.q, False)[0], FLAT)
     assert knots.min() >= -p.task.penetration_tolerance - 1e-6
+
+
+def test_body_penetration_along_the_splines_agrees_with_the_dense_samples(jump_plan):
+    """The jump's plan under a raised floor (a box over everything, its top 12 cm up, so the legs are in it): the
+    deepest point per interval along the collocation spline (7 points inside each) agrees with the deepest over
+    the 250 Hz samples of the same spline, to within what 4 ms of leg motion moves (and both find the legs in it)."""
+    import dataclasses
+
+    from pdircol.accuracy import _intervals, body_penetration
+    from pdircol.model.terrain import Box, Terrain
+
+    plan, _ = jump_plan
+    raised = Terrain(boxes=(Box((-5.0, 5.0), (-5.0, 5.0), 0.12),))
+    traj = dataclasses.replace(plan.trajectory, terrain=raised)
+    parts = body_parts(plan.robot)
+    per_interval = body_penetration(traj, parts)
+    assert per_interval.shape == (len(_intervals(traj)),)
+    kin = BodyKinematics(plan.robot, parts)
+    dense = -kin.point_clearance(kin.evaluate(traj.sample()["q"], False)[0], raised).min()
+    assert dense > 0.01 and per_interval.max() > 0.01
+    assert per_interval.max() == pytest.approx(dense, abs=4e-3)
