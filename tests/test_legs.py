@@ -148,3 +148,15 @@ def test_body_penetration_along_the_splines_agrees_with_the_dense_samples(jump_p
     dense = -kin.point_clearance(kin.evaluate(traj.sample()["q"], False)[0], raised).min()
     assert dense > 0.01 and per_interval.max() > 0.01
     assert per_interval.max() == pytest.approx(dense, abs=4e-3)
+
+
+def test_a_part_in_the_ground_at_the_standing_pose_is_taken_as_part_of_its_foot():
+    """A1 with a 5 x 5 x 6 cm box around its front left foot frame (a foot modelled as a box, not a sphere): the
+    box reaches below the ground where the robot stands, so it is left out of the body parts, and said."""
+    robot = load_robot("a1", A1_FEET)
+    frame = robot.model.frames[robot.foot_ids[0]]
+    box = pin.GeometryObject("FL_foot_box", frame.parentJoint, frame.placement, coal.Box(0.05, 0.05, 0.06))
+    robot.collision_model.addGeometryObject(box)
+    names = [p.name for p in body_parts(robot)]
+    assert "FL_foot_box" not in names and "FL_calf_0" in names
+    assert any("FL_foot_box" in line and "foot" in line for line in robot.assumptions)

@@ -19,6 +19,7 @@ import pinocchio as pin
 from .dynamics import _base_to_optimizer, _cross_columns
 from .feet import foot_radius, foot_spheres
 from .robot import Robot
+from .terrain import FLAT
 
 POINT_SPACING = 0.04  # m, at most between neighbouring points along an edge, a rim's generatrix or an axis
 RIM_POINTS = 12  # vertices of the polygon around each of a cylinder's rims (out from the rim by 3.5 % of its radius)
@@ -75,7 +76,9 @@ def shape_points(geometry) -> tuple[np.ndarray, np.ndarray] | None:
 
 def body_parts(robot: Robot) -> tuple[BodyPart, ...]:
     """The robot's parts other than its feet (module docstring): its collision primitives (named as in the
-    collision model), then a tube for each lower leg without one (named ``"<foot> lower leg"``); once per robot."""
+    collision model), then a tube for each lower leg without one (named ``"<foot> lower leg"``); once per robot.
+    A part that is in the ground at the standing pose is taken as part of its foot and left out (said in
+    ``robot.assumptions``)."""
     if getattr(robot, "_body_parts", None) is None:
         parts = []
         if robot.collision_model is not None:
@@ -97,7 +100,14 @@ def body_parts(robot: Robot) -> tuple[BodyPart, ...]:
             points = s[:, None] * np.asarray(frame.placement.translation)[None, :]
             parts.append(BodyPart(f"{name} lower leg", int(frame.parentJoint), points,
                                   np.full(len(points), foot_radius(robot))))
-        robot._body_parts = tuple(parts)
+        # a part in the ground while the robot stands (a foot modelled as a box or a capsule) belongs to its foot
+        kin = BodyKinematics(robot, parts)
+        standing = kin.clearance(kin.evaluate(robot.q_stand[None], False)[0], FLAT)
+        feet = [p.name for p, c in zip(parts, standing, strict=True) if c < 0.0]
+        if feet:
+            robot.assumptions.append(f"collision geometry {', '.join(feet)} is in the ground where the robot stands: "
+                                     "taken as part of its foot, not kept above the terrain")  # fmt: skip
+        robot._body_parts = tuple(p for p in parts if p.name not in feet)
     return robot._body_parts
 
 
