@@ -7,7 +7,7 @@ import matplotlib.image as mpimg
 import numpy as np
 import pytest
 
-FIGURES = ["forces.png", "base.png", "feet.png", "torques.png", "constraints.png", "friction.png"]
+FIGURES = ["forces.png", "base.png", "feet.png", "torques.png", "constraints.png", "friction.png", "body.png"]
 
 
 def test_plot_cli_writes_all_figures(jump_plan):

@@ -148,7 +148,7 @@ def plot_plan(plan, robot, mu: float = friction.DEFAULT_FRICTION, track_log=None
     outd.mkdir(exist_ok=True)
     fig_data = _PlanFigures(_mpl(), plan, robot, t, q, v, tau, contact, z["forces"], list(robot.feet), outd,
                             d.name, mu, track_log)  # fmt: skip
-    figures = (_plot_forces, _plot_base, _plot_feet, _plot_torques, _plot_constraints, _plot_friction)
+    figures = (_plot_forces, _plot_base, _plot_feet, _plot_torques, _plot_constraints, _plot_friction, _plot_body)
     if not plan.terrain.flat:
         figures += (_plot_terrain,)
     return [draw(fig_data) for draw in figures]
@@ -267,6 +267,34 @@ def _plot_friction(fd: _PlanFigures):
     ax.legend(ncol=len(feet) + 1, fontsize=8)
     path = outd / "friction.png"
     _finish(fig, [ax], t, contact, path, f"{name}: friction-cone usage of the stance feet")
+    return path
+
+
+BODY_PARTS_SHOWN = 6  # body.png draws the parts that come closest to the terrain
+
+
+def _plot_body(fd: _PlanFigures):
+    """The clearance above the terrain of the body's parts that come closest to it (legs, trunk:
+    :mod:`pdircol.model.collision`; what the plan keeps >= 0 once a part cut into the terrain)."""
+    from ..model.collision import BodyKinematics, body_parts
+
+    plt, robot, t, q, contact, outd, name = fd.plt, fd.robot, fd.t, fd.q, fd.contact, fd.outd, fd.name
+    kin = BodyKinematics(robot, body_parts(robot))
+    C = kin.point_clearance(kin.evaluate(q, False)[0], fd.z.terrain)  # (T, N)
+    per_part = np.full((len(t), len(kin.parts)), np.inf)
+    for i in range(len(kin.parts)):
+        per_part[:, i] = C[:, kin.part_of == i].min(axis=1)
+    closest = np.argsort(per_part.min(axis=0))[:BODY_PARTS_SHOWN]
+    fig, ax = plt.subplots(1, 1, figsize=(10, 3.8), constrained_layout=True)
+    for c, i in enumerate(closest):
+        ax.plot(t, 1e3 * np.where(np.isfinite(per_part[:, i]), per_part[:, i], np.nan), f"C{c}", lw=1.4,
+                label=kin.parts[i].name)  # fmt: skip
+    ax.axhline(0.0, color="r", ls="--", lw=1, label="terrain")
+    low = float(np.nanmin(np.where(np.isfinite(per_part[:, closest]), per_part[:, closest], np.nan)))
+    ax.set(xlabel="time [s]", ylabel="clearance [mm]", ylim=(min(-2.0, 1e3 * low - 2.0), max(60.0, 1e3 * low + 20.0)))
+    ax.legend(ncol=4, fontsize=8)
+    path = outd / "body.png"
+    _finish(fig, [ax], t, contact, path, f"{name}: the body's parts closest to the terrain (legs, trunk)")
     return path
 
 
