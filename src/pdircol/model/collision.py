@@ -103,11 +103,11 @@ def body_parts(robot: Robot) -> tuple[BodyPart, ...]:
         # a part in the ground while the robot stands (a foot modelled as a box or a capsule) belongs to its foot
         kin = BodyKinematics(robot, parts)
         standing = kin.clearance(kin.evaluate(robot.q_stand[None], False)[0], FLAT)
-        feet = [p.name for p, c in zip(parts, standing, strict=True) if c < 0.0]
-        if feet:
-            robot.assumptions.append(f"collision geometry {', '.join(feet)} is in the ground where the robot stands: "
-                                     "taken as part of its foot, not kept above the terrain")  # fmt: skip
-        robot._body_parts = tuple(p for p in parts if p.name not in feet)
+        in_ground = [p.name for p, c in zip(parts, standing, strict=True) if c < 0.0]
+        if in_ground:
+            robot.assumptions.append(f"collision geometry {', '.join(in_ground)} is in the ground where the robot "
+                                     "stands: taken as part of its foot, not kept above the terrain")  # fmt: skip
+        robot._body_parts = tuple(p for p in parts if p.name not in in_ground)
     return robot._body_parts
 
 
