@@ -76,3 +76,34 @@ def test_erd_robots_load_without_their_visual_meshes_as_example_robot_data_build
     robot = load_robot(name, feet[name])
     assert robot._visual_model is None  # not loaded by planning
     assert len(robot.visual_model.geometryObjects) == len(w.visual_model.geometryObjects)
+
+
+@pytest.mark.parametrize("name, feet", [("hyq", ["lf_foot", "rf_foot", "lh_foot", "rh_foot"]),
+                                        ("anymal", ["LF_FOOT", "RF_FOOT", "LH_FOOT", "RH_FOOT"]),
+                                        ("solo12", ["FL_FOOT", "FR_FOOT", "HL_FOOT", "HR_FOOT"]),
+                                        ("go1", ["FL_foot", "FR_foot", "RL_foot", "RR_foot"])])  # fmt: skip
+def test_a_task_without_feet_gets_the_models_four_feet_in_the_contact_strings_order(name, feet, tmp_path):
+    """``robot.feet`` left out: the model's four foot frames, front left, front right, hind left, hind right (what
+    the shipped tasks list by hand), said in one note."""
+    from pdircol.ocp.task import load_task
+    from pdircol.planner import build
+
+    path = tmp_path / "t.toml"
+    path.write_text(f'[robot]\nmodel = "{name}"\n[phases]\ncontacts = ["1111", "0000", "1111"]\n'
+                    "[goal]\nx = [0.1, inf]\n[limits]\nfriction = 0.6\n")  # fmt: skip
+    task = load_task(path)
+    assert task.feet == []
+    robot, tr = build(task)
+    assert robot.feet == feet and tr.task.feet == feet
+    assert any(line.startswith("robot.feet not given") for line in robot.assumptions)
+
+
+def test_feet_cannot_be_inferred_from_a_model_without_four_foot_frames(hyq_urdf):
+    from pdircol.errors import TaskError
+    from pdircol.model.robot import default_feet
+
+    text = open(hyq_urdf[0]).read()
+    for old, new, found in (("_foot", "_toe", "no frame named like a foot"), ("lf_foot", "lf_paw", "frames like feet")):
+        model = pin.buildModelFromXML(text.replace(old, new), pin.JointModelFreeFlyer())
+        with pytest.raises(TaskError, match=f"four frames named like feet \\({found}"):
+            default_feet(model, pin.neutral(model), "hyq.urdf")

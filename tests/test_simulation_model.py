@@ -270,3 +270,21 @@ def test_the_legs_are_measured_against_the_terrain(hyq, cache):
     hits = [c for c in d.contact[: d.ncon] if shin in (c.geom1, c.geom2)]
     assert len(hits) >= 1 and all(c.dist < -0.005 for c in hits)
     assert all({c.geom1, c.geom2} - {shin} <= set(sim.terrain_geoms) for c in hits)
+
+
+def test_a_fall_is_a_tilt_beyond_what_the_plan_tilts(hyq):
+    """45 deg of tilt is a fall on a level plan; on a plan that pitches 50 deg (a bounding Go1 pitched 54) it is a
+    fall only 30 deg beyond it; half the standing height is a fall either way."""
+    from pdircol.model.terrain import FLAT
+    from pdircol.sim.simulation import _fallen
+
+    def pitched(deg, z=None):
+        q = hyq.q_stand.copy()
+        q[3:7] = pin.Quaternion(pin.rpy.rpyToMatrix(0.0, np.radians(deg), 0.0)).coeffs()
+        q[2] = hyq.q_stand[2] if z is None else z
+        return q
+
+    z = hyq.q_stand[2]
+    assert _fallen(pitched(50), pitched(0), FLAT, z) and not _fallen(pitched(40), pitched(0), FLAT, z)
+    assert not _fallen(pitched(60), pitched(50), FLAT, z) and _fallen(pitched(85), pitched(50), FLAT, z)
+    assert _fallen(pitched(0, 0.4 * z), pitched(0), FLAT, z)

@@ -116,8 +116,20 @@ class Plan:
 
 def build(task: Task, mesh: Mesh | None = None, constraints=(), costs=()) -> tuple[Robot, Transcription]:
     """Load the robot, derive the task's open options from it and build the NLP (on ``mesh`` if given)."""
-    robot = load_robot(task.robot, task.feet, standing=task.standing, torque_limit=task.torque)
-    return robot, Transcription(resolve(task, robot), robot, mesh, constraints, costs)
+    robot = task_robot(task)
+    return robot, Transcription(resolve(with_feet(task, robot), robot), robot, mesh, constraints, costs)
+
+
+def task_robot(task: Task) -> Robot:
+    """The task's robot (:func:`pdircol.model.robot.load_robot`), its feet the model's when the task names none."""
+    return load_robot(task.robot, task.feet or None, standing=task.standing, torque_limit=task.torque)
+
+
+def with_feet(task: Task, robot: Robot) -> Task:
+    """``task`` with the robot's feet when the task left them out (the contact strings have four characters)."""
+    if not task.feet:
+        task = dataclasses.replace(task, feet=list(robot.feet))
+    return task
 
 
 def solver_options(task: Task, overrides: dict | None = None) -> dict:
@@ -258,11 +270,11 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
             raise TaskError("guess.trajectory", f"no plan at '{start}'; run 'pdircol plan' for it first")
         start = str(plan_file(start))
     t0 = time.perf_counter()
-    robot = load_robot(task.robot, task.feet, standing=task.standing, torque_limit=task.torque)
+    robot = task_robot(task)
     if progress:
         for line in robot.assumptions:
             print(f"pdircol: note: {line}", file=sys.stderr)
-    task = resolve(task, robot)
+    task = resolve(with_feet(task, robot), robot)
     mesh, y0 = start_from(task, robot, start) if start is not None else (None, None)
     tr = Transcription(task, robot, mesh, constraints, costs)
     if y0 is not None and task.terrain.elevation is not None:

@@ -214,22 +214,46 @@ def _frames_like(model: pin.Model, word: str) -> list[str]:
     return [f.name for f in model.frames if word in f.name]
 
 
+def default_feet(model: pin.Model, q: np.ndarray, spec: str) -> list[str]:
+    """A quadruped's four foot frames when a task does not name them: the body frames whose names contain "foot"
+    (any case), ordered front left, front right, hind left, hind right by where they are at ``q`` in the base's
+    frame (the order of the contact strings)."""
+    names = [f.name for f in model.frames if f.type == pin.FrameType.BODY and "foot" in f.name.lower()]
+    if len(names) != 4:
+        found = f"frames like feet: {', '.join(names)}" if names else "no frame named like a foot"
+        raise TaskError("robot.feet", f"'{spec}' does not have four frames named like feet ({found}); give the contact "
+                        "frame names")  # fmt: skip
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, q)
+    p = np.array([data.oMf[model.getFrameId(n)].translation for n in names])
+    front, left = p[:, 0] > np.median(p[:, 0]), p[:, 1] > np.median(p[:, 1])
+    order = sorted(range(4), key=lambda i: (not front[i], not left[i]))
+    if len({(bool(front[i]), bool(left[i])) for i in order}) != 4:
+        raise TaskError("robot.feet", f"cannot tell the front/hind and left/right feet of '{spec}' apart "
+                        f"({', '.join(names)}); give the contact frame names in that order")  # fmt: skip
+    return [names[i] for i in order]
+
+
 def load_robot(
     spec: str,
-    feet: list[str],
+    feet: list[str] | None,
     standing: list[float] | None = None,
     torque_limit: float | list[float] | None = None,
 ) -> Robot:
     """Load a robot by example-robot-data name or URDF path (free-flyer base added).
 
+    ``feet``: the contact frames (None or empty: :func:`default_feet`, said in ``assumptions``).
     ``standing`` overrides the joint part of the standing configuration (model's joint order).
     ``torque_limit`` overrides the model's effort limits (one number or one per joint).
     """
     model, collision_model, visual_source, urdf_path, q_ref = _load_model(spec)
-    foot_ids = _foot_frames(model, feet, spec)
-    nu = model.nv - 6
     if q_ref is None:
         q_ref = pin.neutral(model)
+    inferred = not feet
+    if inferred:
+        feet = default_feet(model, q_ref, spec)
+    foot_ids = _foot_frames(model, feet, spec)
+    nu = model.nv - 6
     q_stand = q_ref.copy()
     if standing is not None:
         standing = np.asarray(standing, dtype=float)
@@ -266,6 +290,9 @@ def load_robot(
         collision_model=collision_model,
         visual_source=visual_source,
     )
+    if inferred:
+        robot.assumptions.append(f"robot.feet not given: the model's feet {', '.join(feet)} (front left, front right, "
+                                 "hind left, hind right: the order of the contact strings)")  # fmt: skip
     if standing is None:
         _assume_standing(robot)
     if tau_limit is None:

@@ -143,7 +143,7 @@ def parse_task(doc: dict, path: str | None = None) -> Task:
     if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_.-]{1,100}", name) or name in (".", ".."):
         raise TaskError("name", f"{name!r}: use 1-100 letters, digits, '_', '-' or '.' (it names runs/<name>)")
     model, feet, standing = _parse_robot(table(doc, "robot"), path)
-    masks, knots, uniform = _parse_phases(table(doc, "phases"), len(feet))
+    masks, knots, uniform = _parse_phases(table(doc, "phases"), len(feet) or None)
     goal, equilibrium, final_joints = _parse_goal(dict(table(doc, "goal")))
     limits = table(doc, "limits")
     check_keys(limits, tuple(LIMITS), "limits")
@@ -169,9 +169,10 @@ def _parse_robot(robot: dict, path: str | None):
         raise TaskError("robot.model", "give an example-robot-data name (e.g. 'hyq') or a path to a .urdf")
     if path and (model.endswith(".urdf") or "/" in model) and not Path(model).is_absolute():
         model = str((Path(path).parent / model).resolve())
-    feet = robot.get("feet")
-    if not isinstance(feet, list) or not feet or not all(isinstance(f, str) for f in feet):
-        raise TaskError("robot.feet", 'give the contact frame names, e.g. ["lf_foot", "rf_foot", ...]')
+    feet = robot.get("feet", [])  # none: the model's four foot frames (pdircol.model.robot.default_feet)
+    if not isinstance(feet, list) or ("feet" in robot and not feet) or not all(isinstance(f, str) for f in feet):
+        raise TaskError("robot.feet", 'give the contact frame names, e.g. ["lf_foot", "rf_foot", ...], or leave it '
+                        "out for a quadruped's four feet")  # fmt: skip
     standing = robot.get("standing")
     if standing is not None:
         if not isinstance(standing, list):
@@ -180,8 +181,10 @@ def _parse_robot(robot: dict, path: str | None):
     return model, feet, standing
 
 
-def _parse_phases(phases: dict, nfeet: int):
-    """``[phases]``: contact masks, knots per phase of the first mesh (or None), uniform steps."""
+def _parse_phases(phases: dict, nfeet: int | None):
+    """``[phases]``: contact masks, knots per phase of the first mesh (or None), uniform steps (``nfeet`` None:
+    ``robot.feet`` left out, four feet)."""
+    nfeet = 4 if nfeet is None else nfeet
     check_keys(phases, ("contacts", "nodes", "uniform_dt"), "phases")
     contacts = phases.get("contacts")
     if not isinstance(contacts, list) or not contacts:

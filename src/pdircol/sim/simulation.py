@@ -94,10 +94,16 @@ def _rot_err_deg(q, q_ref) -> float:
     return float(np.degrees(np.linalg.norm(pin.log3(R_ref.T @ R))))
 
 
-def _fallen(q, terrain: Terrain, z_stand: float) -> bool:
-    """The base below half its standing height over the terrain under it, or tilted more than 45 deg."""
+FALL_TILT_DEG = 45.0  # a base tilted more than this has fallen, unless the plan tilts it within FALL_TILT_MARGIN_DEG
+FALL_TILT_MARGIN_DEG = 30.0  # (a Go1 bound that pitches 54 deg was "fallen" while 1.8 deg off its plan)
+
+
+def _fallen(q, q_ref, terrain: Terrain, z_stand: float) -> bool:
+    """The base below half its standing height over the terrain under it, or tilted more than 45 deg (more than
+    30 deg beyond the plan's tilt where the plan itself tilts more than 15 deg)."""
     under = float(terrain.height(q[0], q[1])) if not terrain.flat else 0.0
-    return q[2] - (under if np.isfinite(under) else 0.0) < 0.5 * z_stand or _tilt_deg(q) > 45.0
+    tilt_max = max(FALL_TILT_DEG, _tilt_deg(q_ref) + FALL_TILT_MARGIN_DEG)
+    return q[2] - (under if np.isfinite(under) else 0.0) < 0.5 * z_stand or _tilt_deg(q) > tilt_max
 
 
 def _estimate(q, v, noise: float, rng):
@@ -240,7 +246,7 @@ def simulate(robot: Robot, ref: PlanReference, opts: TrackOptions, progress: boo
             rows["pc"].append(contact)
             rows["sc"].append(meter.touching.copy())
             clearance.update(data, t)
-            fell = fell or _fallen(q, terrain, z_stand)
+            fell = fell or _fallen(q, q_ref, terrain, z_stand)
         mujoco.mj_step(model, data)
         if not np.all(np.isfinite(data.qpos)):
             fell = True
