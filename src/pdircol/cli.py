@@ -331,7 +331,7 @@ def _cmd_track(args) -> int:
         others += [] if args.foot_placement else ["--foot-placement"]
         print(f"pdircol: note: it fell at t = {m['simulated_time_s']:.2f} s (base rotation error up to "
               f"{m['base_rot_err_max_deg']:.0f} deg); {' or '.join(others)} may hold it (bench/controllers.md "
-              "compares them over 136 tasks)", file=sys.stderr)  # fmt: skip
+              "compares them)", file=sys.stderr)  # fmt: skip
     if not m["fell"] and not off and (m["base_pos_err_max_m"] > OFF_PLAN_M or m["base_rot_err_max_deg"] > OFF_PLAN_DEG):
         worst = (f"{m['base_rot_err_max_deg']:.1f} deg at t = {m['base_rot_err_max_t']:.2f} s"
                  if m["base_rot_err_max_deg"] > OFF_PLAN_DEG else
