@@ -355,7 +355,24 @@ def _input_error(field, msg):
     return TaskError(field, msg)
 
 
+_python_show_warning = None  # warnings.showwarning as it was before main() installed _show_warning
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    """pdircol's own warnings as one ``pdircol: warning:`` line (no source line); other packages' as Python shows
+    them."""
+    if f"{os.sep}pdircol{os.sep}" in str(filename):
+        print(f"pdircol: warning: {message}", file=sys.stderr if file is None else file)
+    else:
+        _python_show_warning(message, category, filename, lineno, file, line)
+
+
 def main(argv=None) -> int:
+    import warnings
+
+    global _python_show_warning
+    if warnings.showwarning is not _show_warning:
+        _python_show_warning, warnings.showwarning = warnings.showwarning, _show_warning
     parser = _parser()
     args = parser.parse_args(argv)
     if args.command is None:
