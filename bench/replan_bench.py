@@ -3,6 +3,7 @@ by as much, solved cold, warm from the previous solution vector, and warm from i
 
 python bench/replan_bench.py                        # jump_forward and trot, table on stdout
 python bench/replan_bench.py --json bench/replan_bench.json
+python bench/replan_bench.py --same-goal --json bench/replan_same_goal.json   # every shipped task, its own goal
 """
 
 from __future__ import annotations
@@ -38,12 +39,15 @@ def run(name: str) -> list[dict]:
             t = _moved(task, what, d)
             row = {"task": name, "moved": what, "by_m": d}
             for label, start in (("cold", None), ("warm", vector_only), ("warm+multipliers", base)):
-                p = pdircol.plan(t, warm_start=start, progress=False)
-                row[label] = {"status": p.status, "iterations": p.report["iterations"],
-                              "solve_s": p.report["solve_time_s"], "rounds": len(p.rounds)}  # fmt: skip
+                row[label] = _record(pdircol.plan(t, warm_start=start, progress=False))
             rows.append(row)
             print(_line(row), flush=True)
     return rows
+
+
+def _record(p) -> dict:
+    return {"status": p.status, "iterations": p.report["iterations"], "solve_s": p.report["solve_time_s"],
+            "rounds": len(p.rounds)}
 
 
 def _cell(c: dict) -> str:
@@ -56,14 +60,36 @@ def _line(r: dict) -> str:
             f"{_cell(r['warm+multipliers'])} |")  # fmt: skip
 
 
+def same_goal(name: str) -> dict:
+    """The task re-planned from its own plan (in memory and from its files): iterations and time of each."""
+    import tempfile
+
+    task = pdircol.load_task(ROOT / "tasks" / f"{name}.toml")
+    with tempfile.TemporaryDirectory() as d:
+        base = pdircol.plan(task, out=Path(d) / "plan", progress=False)
+        memory = pdircol.plan(task, warm_start=base, progress=False)
+        files = pdircol.plan(task, warm_start=Path(d) / "plan" / "trajectory.npz", progress=False)
+    row = {"task": name, "cold": _record(base), "from_memory": _record(memory), "from_files": _record(files)}
+    print(f"| {name} | {_cell(row['cold'])} | {_cell(row['from_memory'])} | {_cell(row['from_files'])} |", flush=True)
+    return row
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("tasks", nargs="*", default=["jump_forward", "trot"])
+    ap.add_argument("tasks", nargs="*", default=None, help="task names (default: jump_forward and trot; with "
+                    "--same-goal every shipped task)")  # fmt: skip
+    ap.add_argument("--same-goal", action="store_true", help="re-plan each task from its own plan, goal unchanged")
     ap.add_argument("--json", help="write the rows here")
     args = ap.parse_args()
-    print("| task | moved | cold | warm (solution vector) | warm (vector + IPOPT multipliers) |")
-    print("|---|---|---|---|---|")
-    rows = [r for name in args.tasks for r in run(name)]
+    if args.same_goal:
+        names = args.tasks or sorted(p.stem for p in (ROOT / "tasks").glob("*.toml"))
+        print("| task | cold | warm from its plan in memory | warm from its trajectory.npz |")
+        print("|---|---|---|---|")
+        rows = [same_goal(name) for name in names]
+    else:
+        print("| task | moved | cold | warm (solution vector) | warm (vector + IPOPT multipliers) |")
+        print("|---|---|---|---|---|")
+        rows = [r for name in (args.tasks or ["jump_forward", "trot"]) for r in run(name)]
     if args.json:
         meta = {"python": platform.python_version(), "machine": platform.machine()}
         Path(args.json).write_text(json.dumps({"meta": meta, "rows": rows}, indent=2) + "\n")
