@@ -16,7 +16,7 @@ import time
 import numpy as np
 
 from .accuracy import IntervalErrors, body_penetration, rollout_errors, terrain_penetration
-from .model.collision import body_parts
+from .model.collision import closest, parts_named
 from .model.robot import Robot
 from .ocp.budget import mesh_too_large
 from .ocp.footholds import RELINEARIZE_TOLERANCE, relinearized
@@ -41,7 +41,7 @@ def interval_ratios(task: Task, traj: Trajectory, errors: IntervalErrors) -> np.
     if not task.terrain.flat:
         ratio = np.maximum(ratio, terrain_penetration(traj) / (2 * task.penetration_tolerance))
     if task.guarded_parts:
-        parts = [p for p in body_parts(traj.robot) if p.name in task.guarded_parts]
+        parts = parts_named(traj.robot, task.guarded_parts)
         ratio = np.maximum(ratio, body_penetration(traj, parts) / (2 * task.penetration_tolerance))
     return ratio
 
@@ -103,11 +103,11 @@ def solve_accurately(task: Task, robot: Robot, tr: Transcription, y0, options: d
         struck = sorted(n for n, c in parts.items() if c < -task.penetration_tolerance
                         and n not in tr.task.guarded_parts)  # fmt: skip
         guard = bool(struck)
-        closest = min(parts, key=parts.get) if parts else None
+        nearest, clearance = closest(parts)
         rounds.append(_round_record(len(rounds), tr, res, errors, ratio, split)
                       | ({"foothold_off_surface_m": off} if task.terrain.elevation is not None else {})
-                      | ({"body_clearance_min_m": parts[closest], "body_clearance_part": closest}
-                         if closest is not None else {}))  # fmt: skip
+                      | ({"body_clearance_min_m": clearance, "body_clearance_part": nearest}
+                         if nearest is not None else {}))  # fmt: skip
         if progress:
             print(_round_line(rounds[-1]), file=sys.stderr, flush=True)
         accurate = ratio.max(initial=0.0) <= 1.0

@@ -194,11 +194,12 @@ class Trajectory:
             terrain = {}
         else:
             pen_knots, pen_dense, terrain = self._terrain_checks(P_knots, P_dense, dense["contact"])
-        parts = self.body_clearance(dense["q"])
-        closest = min(parts, key=parts.get) if parts else None
+        from .model.collision import closest
+
+        nearest, clearance = closest(self.body_clearance(dense["q"]))
         return terrain | {
-            "body_clearance_min_m": parts[closest] if parts else float("inf"),
-            "body_clearance_part": closest,
+            "body_clearance_min_m": clearance,
+            "body_clearance_part": nearest,
             "eta_max_nodes": eta_nodes,
             "eta_max_dense": eta_dense,
             "stance_foot_speed_max": speed,

@@ -74,6 +74,38 @@ def shape_points(geometry) -> tuple[np.ndarray, np.ndarray] | None:
     return None
 
 
+PRIMITIVES = ("Sphere", "Capsule", "Cylinder", "Box")  # the coal shapes MuJoCo gets (meshes are left out)
+
+
+def body_geometries(robot: Robot) -> list:
+    """The objects of ``robot.collision_model`` that are primitives (:data:`PRIMITIVES`) on a moving joint, other
+    than the foot spheres (:func:`pdircol.model.feet.foot_spheres`): what MuJoCo collides besides the feet
+    (:mod:`pdircol.sim.spec`) and what :func:`body_parts` is made of."""
+    if robot.collision_model is None:
+        return []
+    feet = {(jid, tuple(np.round(pl.translation, 9))) for jid, pl, _ in foot_spheres(robot, warn=False)}
+
+    def is_foot(obj):
+        return (type(obj.geometry).__name__ == "Sphere"
+                and (obj.parentJoint, tuple(np.round(obj.placement.translation, 9))) in feet)  # fmt: skip
+
+    return [obj for obj in robot.collision_model.geometryObjects
+            if type(obj.geometry).__name__ in PRIMITIVES and obj.parentJoint != 0 and not is_foot(obj)]  # fmt: skip
+
+
+def parts_named(robot: Robot, names) -> list[BodyPart]:
+    """The robot's :func:`body_parts` named in ``names`` (a task's ``guarded_parts``), in their order."""
+    return [p for p in body_parts(robot) if p.name in names]
+
+
+def closest(clearance: dict[str, float]) -> tuple[str | None, float]:
+    """``(part, clearance)`` of the part nearest the terrain in ``{part: clearance}`` (``(None, inf)`` if empty)."""
+    if not clearance:
+        return None, float("inf")
+    name = min(clearance, key=clearance.get)
+    return name, clearance[name]
+
+
 def body_parts(robot: Robot) -> tuple[BodyPart, ...]:
     """The robot's parts other than its feet (module docstring): its collision primitives (named as in the
     collision model), then a tube for each lower leg without one (named ``"<foot> lower leg"``); once per robot.
@@ -81,17 +113,10 @@ def body_parts(robot: Robot) -> tuple[BodyPart, ...]:
     ``robot.assumptions``)."""
     if getattr(robot, "_body_parts", None) is None:
         parts = []
-        if robot.collision_model is not None:
-            feet = {(jid, tuple(np.round(pl.translation, 9))) for jid, pl, _ in foot_spheres(robot, warn=False)}
-            for obj in robot.collision_model.geometryObjects:
-                shape = shape_points(obj.geometry)
-                if shape is None or obj.parentJoint == 0 or (
-                        type(obj.geometry).__name__ == "Sphere"
-                        and (obj.parentJoint, tuple(np.round(obj.placement.translation, 9))) in feet):  # fmt: skip
-                    continue
-                local, radii = shape
-                points = local @ obj.placement.rotation.T + obj.placement.translation
-                parts.append(BodyPart(obj.name, int(obj.parentJoint), points, radii))
+        for obj in body_geometries(robot):
+            local, radii = shape_points(obj.geometry)
+            points = local @ obj.placement.rotation.T + obj.placement.translation
+            parts.append(BodyPart(obj.name, int(obj.parentJoint), points, radii))
         s = np.arange(LOWER_LEG_POINTS) / LOWER_LEG_POINTS
         for name, fid in zip(robot.feet, robot.foot_ids, strict=True):
             frame = robot.model.frames[fid]

@@ -18,7 +18,7 @@ import dataclasses
 
 import numpy as np
 
-from ..model.collision import BodyKinematics, body_parts
+from ..model.collision import BodyKinematics, parts_named
 from ..model.robot import Robot
 from .bounds import Bounds
 from .constraints import ConstraintSet, paper_constraints
@@ -60,7 +60,7 @@ class Transcription:
                                                                           holds))  # fmt: skip
         self.evaluator = Evaluator(lay, robot)
         self.evaluator.midpoint_feet = not task.terrain.flat
-        guarded = [p for p in body_parts(robot) if p.name in task.guarded_parts]
+        guarded = parts_named(robot, task.guarded_parts)
         self.evaluator.body = BodyKinematics(robot, guarded) if guarded else None
         self.constraint_sets: list[ConstraintSet] = paper_constraints() + self.user_constraints
         groups = []

@@ -14,6 +14,7 @@ import numpy as np
 import pinocchio as pin
 
 from ..model import meshes
+from ..model.collision import body_geometries
 from ..model.feet import foot_spheres
 from ..model.robot import Robot
 from ..model.terrain import FLAT, Terrain
@@ -132,23 +133,19 @@ def _add_visuals(spec: mujoco.MjSpec, bodies: dict, robot: Robot, directory: str
 BODY_GEOM_PREFIX = "body/"  # the robot's other collision primitives (legs, trunk)
 
 
-def _add_body_geoms(bodies: dict, robot: Robot, spheres, contact: dict | None) -> None:
-    """The primitives (boxes, cylinders, capsules, spheres) of ``robot.collision_model`` other than the foot spheres,
+def _add_body_geoms(bodies: dict, robot: Robot, contact: dict | None) -> None:
+    """The primitives of ``robot.collision_model`` other than the foot spheres
+    (:func:`pdircol.model.collision.body_geometries`, what the plan keeps out of the terrain too),
     as massless geoms (group 3, not drawn). With ``contact`` (the feet's contact parameters) they collide with the
     terrain as the feet do (not with each other): a shin that strikes a box's edge is stopped by it. Without, they
     collide with nothing, as in the plan's model, which has point feet only. Either way the simulation measures how
     close they come to the terrain (:mod:`pdircol.sim.simulation`). Meshes are left out."""
-    if robot.collision_model is None:
-        return
-    feet = {(jid, tuple(np.round(pl.translation, 9))) for jid, pl, _ in spheres}
     kw = dict(contype=0, conaffinity=0, group=3, mass=0.0, density=0.0, rgba=np.array([0.0, 0.0, 0.0, 0.0]))
     if contact is not None:
         kw |= contact | {"contype": 1}
-    for obj in robot.collision_model.geometryObjects:
+    for obj in body_geometries(robot):
         body, g = bodies.get(obj.parentJoint), obj.geometry
-        kind = type(g).__name__
-        if body is None or (kind == "Sphere" and (obj.parentJoint, tuple(np.round(obj.placement.translation, 9)))
-                            in feet):  # fmt: skip
+        if body is None:
             continue
         pos, quat = _se3_pos_quat(obj.placement)
         _add_primitive(body, g, name=f"{BODY_GEOM_PREFIX}{obj.name}", pos=pos, quat=quat, **kw)
@@ -186,7 +183,7 @@ def build_spec(robot, friction, timestep, mass_scale, solref, directory, visuals
         bodies[jid].add_geom(name=f"{name}_contact", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[radius, 0, 0], pos=pos,
                              quat=quat, contype=1, conaffinity=0, group=0, rgba=np.array([0.1, 0.1, 0.1, 1.0]),
                              **contact)  # fmt: skip
-    _add_body_geoms(bodies, robot, spheres, contact if body_contacts else None)
+    _add_body_geoms(bodies, robot, contact if body_contacts else None)
     # Floor: the planner's ground is z = 0 for the foot frames at q_stand. The sphere touches the ground with
     # its lowest point, so the plane is put through the lowest points of the foot spheres at q_stand, i.e.
     # z = -radius for HyQ (sphere centres = foot frames at z = 0).

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ...model.collision import BodyKinematics, body_parts
+from ...model.collision import BodyKinematics, parts_named
 from ...model.feet import foot_radius
 from ...model.friction import smoothed_cone
 from ...model.terrain import slope_frame
@@ -212,7 +212,7 @@ class BodyClearance(ConstraintSet):
     def groups(self, layout, task, robot):
         if not task.guarded_parts:
             return []
-        kin = BodyKinematics(robot, [p for p in body_parts(robot) if p.name in task.guarded_parts])
+        kin = BodyKinematics(robot, parts_named(robot, task.guarded_parts))
         offset = foot_radius(robot) - kin.radius
         out = []
         for rho in np.unique(kin.radius):
