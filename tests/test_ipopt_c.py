@@ -170,3 +170,23 @@ def test_backend_selection(monkeypatch):
     assert ipopt_c.problem_class() is cyipopt.Problem
     monkeypatch.delenv("PDIRCOL_IPOPT")
     assert ipopt_c.problem_class() is ipopt_c.Problem
+
+
+def test_option_values_take_ipopts_type_without_its_complaint(capfd):
+    """An int for a Number option (as ``--ipopt barrier_tol_factor=100`` parses) goes to IPOPT as a float, a whole
+    float for an integer option as an int: IPOPT prints nothing (it printed the option's documentation)."""
+    from pdircol.solvers.ipopt import INTEGER_OPTIONS, option_value
+
+    assert option_value("barrier_tol_factor", 100) == 100.0 and isinstance(option_value("barrier_tol_factor", 100),
+                                                                          float)  # fmt: skip
+    assert option_value("max_iter", 200.0) == 200 and isinstance(option_value("max_iter", 200.0), int)
+    assert option_value("mu_strategy", "adaptive") == "adaptive"
+    assert {"max_iter", "print_level", "limited_memory_max_history", "mumps_pivot_order"} <= INTEGER_OPTIONS
+    assert not {"tol", "mu_max", "barrier_tol_factor", "bound_push"} & INTEGER_OPTIONS
+    _, nlp = hs071()
+    capfd.readouterr()
+    for k, v in {"barrier_tol_factor": 100, "max_iter": 50.0, "mu_max": 1}.items():
+        nlp.add_option(k, option_value(k, v))
+    _, info = nlp.solve([1.0, 5.0, 5.0, 1.0])
+    assert info["status"] == 0
+    assert "Tried to set Option" not in capfd.readouterr().out

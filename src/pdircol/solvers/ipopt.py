@@ -57,6 +57,33 @@ DEFAULT_OPTIONS = {
     "sb": "yes",
 }
 
+# IPOPT 3.14's integer options (read off its `print_options_documentation`, doxygen mode, advanced options too);
+# every other numeric option is a Number. IPOPT's C interface cannot be asked an option's type, and an `int` given
+# for a Number (`--ipopt barrier_tol_factor=100`) made IPOPT print its whole documentation block of that option
+# before the value was retried as a number.
+INTEGER_OPTIONS = frozenset("""
+accept_after_max_steps acceptable_iter adaptive_mu_kkterror_red_iters derivative_test_first_index file_print_level
+filter_reset_trigger limited_memory_max_history limited_memory_max_skipping ma27_print_level ma57_block_size
+ma57_node_amalgamation ma57_pivot_order ma57_print_level ma57_small_pivot_flag ma77_buffer_lpage ma77_buffer_npage
+ma77_file_size ma77_maxstore ma77_nemin ma77_print_level ma86_nemin ma86_print_level ma97_nemin ma97_print_level
+max_filter_resets max_iter max_refinement_steps max_resto_iter max_soc max_soft_resto_iters min_refinement_steps
+mumps_mem_percent mumps_permuting_scaling mumps_pivot_order mumps_print_level mumps_scaling num_linear_variables
+pardiso_iter_coarse_size pardiso_iter_max_levels pardiso_iter_max_row_fill pardiso_max_droptol_corrections
+pardiso_max_iter pardiso_max_iterative_refinement_steps pardiso_msglvl print_frequency_iter print_level
+quality_function_max_section_steps soc_method watchdog_shortened_iter_trigger watchdog_trial_iter_max
+""".split())
+
+
+def option_value(key: str, value):
+    """``value`` in the type IPOPT declares for option ``key``: an integer option's whole number as ``int``, any
+    other number as ``float`` (strings unchanged)."""
+    if isinstance(value, bool | np.bool_) or not isinstance(value, int | float | np.integer | np.floating):
+        return value
+    if key in INTEGER_OPTIONS and float(value).is_integer():
+        return int(value)
+    return value if key in INTEGER_OPTIONS else float(value)
+
+
 STATUS = {
     0: "Solve_Succeeded",
     1: "Solved_To_Acceptable_Level",
@@ -233,7 +260,7 @@ def solve(tr: Transcription, y0: np.ndarray | None = None, options: dict | None 
     cb.problem = nlp
     for k, v in opts.items():
         try:
-            nlp.add_option(k, v)
+            nlp.add_option(k, option_value(k, v))
         except (TypeError, ValueError) as exc:
             raise PdircolError(f"IPOPT option {k}={v!r}: rejected ({str(exc).splitlines()[0]}); give a known IPOPT "
                                "option with a value of its type and range (--ipopt, [solver] ipopt)") from None
