@@ -249,7 +249,9 @@ def test_trot_over_hills_lands_on_the_curved_ground_and_tracks(tmp_path):
     p, rep = _planned_on_uneven_ground(tmp_path / "hills", "trot_over_hills")
     c = rep["checks"]
     off = [r["foothold_off_surface_m"] for r in rep["refinement"]]
-    assert off[0] > RELINEARIZE_TOLERANCE >= off[-1]  # a round re-took the planes where the feet landed
+    # the kept round's feet are on the planes where they landed (whether the first round's land off them, and a
+    # round re-takes the planes, depends on the solver's path; the re-taking is tested on its own below)
+    assert off[-1] <= RELINEARIZE_TOLERANCE
     assert c["friction_cone_margin_min"] >= 0.0  # about the true normals at the footholds
     traj = p.trajectory
     P = traj.robot.foot_positions(traj.q[0])

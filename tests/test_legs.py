@@ -95,8 +95,9 @@ def test_a_lower_leg_without_a_primitive_is_a_tube_from_the_knee_to_the_foot_and
 
 @pytest.mark.slow
 def test_a_shank_that_cuts_the_beam_is_lifted_over_it(tmp_path):
-    """The trot over the 6 cm beam: its first plan swings a front shank into the beam's far edge; the next round
-    keeps that shank above the terrain, and the final plan clears it at every 250 Hz sample, still accurate."""
+    """The trot over the 6 cm beam: the final plan keeps the body clear of the beam at every 250 Hz sample, still
+    accurate; a round whose plan swung a shank into it (the first, on some solver paths: a front shank into the
+    beam's far edge) is followed by one that keeps that shank above the terrain (A1's bound below always does)."""
     from pdircol import rundir
     from pdircol.ocp.task import load_task
     from pdircol.planner import plan
@@ -104,10 +105,11 @@ def test_a_shank_that_cuts_the_beam_is_lifted_over_it(tmp_path):
     p = plan(load_task(ROOT / "tasks" / "trot_over_beam.toml"), out=tmp_path / "beam", progress=False)
     rep = rundir.read_report(tmp_path / "beam")
     body = [r["body_clearance_min_m"] for r in rep["refinement"]]
-    assert body[0] < -0.005 and body[-1] >= -p.task.penetration_tolerance
+    assert body[-1] >= -p.task.penetration_tolerance
     assert rep["converged"] and rep["accurate"] and rep["checks"]["body_clearance_min_m"] >= -1e-4
-    assert p.task.guarded_parts and set(p.task.guarded_parts) <= {"lf_lowerleg_0", "rf_lowerleg_0"}
-    assert "body_clearance" in p.transcription.constraint_structure().names
+    if min(body) < -p.task.penetration_tolerance:  # a round cut the beam: the parts that did are guarded since
+        assert p.task.guarded_parts and set(p.task.guarded_parts) <= {"lf_lowerleg_0", "rf_lowerleg_0"}
+        assert "body_clearance" in p.transcription.constraint_structure().names
 
 
 @pytest.mark.slow

@@ -11,6 +11,7 @@ import pytest
 
 from pdircol.accuracy import rollout_errors
 from pdircol.planner import plan, verify
+from pdircol.solvers.ipopt import _Problem
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -37,9 +38,27 @@ def test_jump_converges_and_is_constraint_consistent(jump):
         assert d[0] >= 0.2 - 2e-3 and abs(d[1]) < 5e-3
     assert rep["final_base"]["xyz"][0] >= 0.2 - 1e-6
     assert abs(rep["final_base"]["rpy_deg"][2]) < 1e-3
-    # at rest: joint velocities are fixed to 0; the base's follows from the still stance feet (<= 5 mm/s)
+    # at rest: the base velocity is fixed to 0; the joints' follows from the still stance feet
     v_end = np.load(out / "trajectory.npz")["v"][-1]
-    assert np.all(v_end[6:] == 0) and np.linalg.norm(v_end[:3]) < 5e-3 and np.linalg.norm(v_end[3:6]) < 2e-2
+    assert np.all(v_end[:6] == 0) and np.abs(v_end[6:]).max() < 1e-2
+
+
+def test_final_velocities_are_not_fixed_twice(jump):
+    """The stance constraints already hold ``Jc v`` at zero at the last knot (the impact sets it, the projected
+    dynamics keep it): fixing the joints' velocities too (12 against the 6 ``Jc v = 0`` leaves) made nearly
+    dependent equality rows. At the jump's solution the active constraints' smallest singular value (scaled, of a
+    largest ~100) was 4e-5; it must stay well away from that."""
+    res, _ = jump
+    tr, y = res.transcription, res.solve.y
+    st = tr.constraint_structure()
+    eq = st.lo == st.hi
+    scale = _Problem(tr, y, False).scale  # IPOPT's variables
+    z, lb, ub = y / scale, tr.lb / scale, tr.ub / scale
+    free_cols = ~((np.abs(z - lb) < 1e-7) | (np.abs(z - ub) < 1e-7))  # variables on their bounds: out
+    J = np.zeros((st.m, tr.n))
+    J[st.rows, st.cols] = tr.constraint_jacobian(y) * scale[st.cols]
+    s = np.linalg.svd(J[eq][:, free_cols], compute_uv=False)
+    assert s[-1] > 1e-5 * s[0]  # 4e-5 of 113 with the joints' velocities fixed, 6e-3 of 118 now
 
 
 def test_jump_is_executable_by_the_constrained_dynamics(jump):

@@ -195,7 +195,9 @@ def test_flat_ground_is_bit_for_bit_what_it_was():
         torque[lay.w_cols[:, lay.nx :].ravel()] = True
         same(y0[~torque], ref[f"{name}_y0"][~torque])
         y0 = ref[f"{name}_y0"]
-        y = y0 + 1e-3 * np.random.default_rng(0).standard_normal(len(y0)) * (tr.lb < tr.ub)
+        free = tr.lb < tr.ub
+        free[lay.v_idx(lay.n_knots - 1)] = np.arange(lay.nv) < 6  # the stored point's: its final joint speeds were
+        y = y0 + 1e-3 * np.random.default_rng(0).standard_normal(len(y0)) * free  # fixed (now the base's is)
         st = tr.constraint_structure()
         m = len(ref[f"{name}_lo"])
         later = {"joint_velocity_mid", "impulse_friction"}

@@ -5,7 +5,8 @@ import dataclasses
 import numpy as np
 
 from pdircol.model.coordinates import from_pinocchio
-from pdircol.ocp.bounds import stance_fixes_base
+from pdircol.model.projected import constraint_jacobian
+from pdircol.ocp.bounds import velocities_left_to_stance
 from pdircol.ocp.task import parse_task
 from pdircol.planner import build
 from pdircol.solvers.ipopt import _Problem
@@ -91,17 +92,26 @@ def test_layout_boundaries_and_bounds():
     assert np.isclose(tr.lb[sf[5]], np.radians(5.0)) and np.isclose(tr.ub[sf[5]], np.radians(5.0))
     np.testing.assert_array_equal(tr.lb[sf[6:]], robot.q_stand[7:])
     assert np.all(tr.lb[lay.n_knots * lay.nw :] == 0.005) and np.all(tr.ub[lay.n_knots * lay.nw :] == 0.1)
-    # at rest at the end: joint velocities fixed to 0; the base velocity is left to the four stance feet
+    # at rest at the end: the base velocity fixed to 0; the joint velocities are left to the four stance feet
     vf = lay.v_idx(lay.n_knots - 1)
-    assert np.all(tr.lb[vf[6:]] == 0) and np.all(tr.ub[vf[6:]] == 0)
-    assert np.all(np.isfinite(tr.ub[vf[:6]])) and np.all(tr.lb[vf[:6]] < tr.ub[vf[:6]])
+    assert np.all(tr.lb[vf[:6]] == 0) and np.all(tr.ub[vf[:6]] == 0)
+    assert np.all(np.isfinite(tr.ub[vf[6:]])) and np.all(tr.lb[vf[6:]] < tr.ub[vf[6:]])
 
 
-def test_final_base_velocity_is_fixed_unless_the_stance_feet_see_it():
+def test_at_rest_leaves_to_the_stance_feet_what_they_fix():
+    """The final knot fixes only the velocities the stance feet do not: the base and the legs in the air; a stance
+    leg's joints follow from ``Jc v = 0`` (three joints per leg: the released columns make ``Jc`` square)."""
     robot, _ = build(small_task())
-    # three or more feet not on one line see all 6 base velocities; two feet miss the rotation about their line
-    assert stance_fixes_base(robot, (1, 1, 1, 1)) and stance_fixes_base(robot, (0, 1, 1, 1))
-    assert not stance_fixes_base(robot, (1, 0, 0, 1)) and not stance_fixes_base(robot, (0, 0, 0, 0))
+    legs = [robot.leg_dofs(j) for j in range(4)]
+    for mask in [(1, 1, 1, 1), (0, 1, 1, 1), (1, 0, 0, 1), (1, 0, 0, 0), (0, 0, 0, 0)]:
+        free = velocities_left_to_stance(robot, mask)
+        expected = np.zeros(robot.nv, dtype=bool)
+        for j in np.flatnonzero(mask):
+            expected[legs[j]] = True
+        np.testing.assert_array_equal(free, expected)
+        Jc = constraint_jacobian(robot, robot.q_stand, mask)
+        if len(Jc):  # with the fixed velocities at 0, Jc v = 0 leaves only v = 0
+            assert np.linalg.matrix_rank(Jc[:, free]) == free.sum() == len(Jc)
 
 
 def test_a_leg_whose_foot_ends_in_the_air_is_not_held_standing():
@@ -120,4 +130,7 @@ def test_a_leg_whose_foot_ends_in_the_air_is_not_held_standing():
     np.testing.assert_array_equal(tr.ub[sf[held]], stand[held])
     assert np.all(tr.lb[sf[lifted]] < stand[lifted]) and np.all(tr.ub[sf[lifted]] > stand[lifted])
     vf = tr.layout.v_idx(tr.layout.n_knots - 1)
-    assert np.all(tr.lb[vf[6:]] == 0.0) and np.all(tr.ub[vf[6:]] == 0.0)  # still at rest
+    fixed = np.ones(robot.nv, dtype=bool)
+    fixed[held] = False  # the three stance legs' joints follow from their still feet
+    assert np.all(tr.lb[vf[fixed]] == 0.0) and np.all(tr.ub[vf[fixed]] == 0.0)  # still at rest
+    assert np.all(tr.lb[vf[held]] < 0.0) and np.all(tr.ub[vf[held]] > 0.0)

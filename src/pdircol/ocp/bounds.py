@@ -1,5 +1,6 @@
 """Variable bounds: the state box, the time-step bounds of the mesh, the start (at rest, standing) and the
-final-phase goal (section IV.D.5: base pose from the task, joints standing, at rest)."""
+final-phase goal (section IV.D.5: base pose from the task, joints standing, at rest: the velocities the stance feet
+do not fix set to zero)."""
 
 from __future__ import annotations
 
@@ -18,20 +19,35 @@ from .task import GOAL_KEYS, Task
 TILT_LIMIT = 1.3  # rad, |roll| and |pitch| of the base (away from the Euler singularity at pi/2)
 
 
-def stance_fixes_base(robot: Robot, mask) -> bool:
-    """True if the stance feet of ``mask`` (at the standing configuration) see every base velocity: the base
-    columns of ``Jc`` have rank 6 (three or more feet not on one line).
+def velocities_left_to_stance(robot: Robot, mask) -> np.ndarray:
+    """The velocity coordinates (``(nv,)`` mask) that "at rest" at the final knot leaves free, because the stance
+    feet of ``mask`` fix them: joint columns of ``Jc`` (standing configuration) chosen greedily by their part not
+    yet spanned (column-pivoted Gram-Schmidt) until they span ``Jc``'s rows, the stance legs' joints for
+    three-joint legs. The others (the base, the joints of legs in the air) are fixed at zero.
 
-    Then "at rest" at the final knot is imposed as joint velocities = 0 only: with the stance feet still (their
-    speed bounds) the base velocity follows, ``|v_base| <= |J_base^+| |Jc v|``. Fixing all 18 velocities as well
-    would repeat 12 conditions that the stance constraints already impose up to the collocation error: nearly
-    dependent equality constraints, whose multipliers grew to 6e5 and took IPOPT hundreds of iterations
-    (measured on the jump: median 441 -> 43 iterations over 5 start perturbations).
+    The stance constraints keep ``Jc v`` at zero (the impact sets it, the projected dynamics hold it up to the
+    collocation error), ``rank Jc`` conditions; fixing all ``nv`` velocities, or all the joints' with four feet
+    down (12 against the 6 that ``Jc v = 0`` leaves), repeats some of them up to the collocation error: nearly
+    dependent equality constraints. On the jump the active Jacobian's smallest singular value was 4e-5 (of 113),
+    its singular vector the landing's impact, q-continuity and defects; with this choice it is 1e-2, as without
+    the impact's rows.
     """
-    if sum(mask) < 3:
-        return False
-    Jb = constraint_jacobian(robot, robot.q_stand, mask)[:, :6]
-    return int(np.linalg.matrix_rank(Jb, tol=1e-6)) == 6
+    free = np.zeros(robot.nv, dtype=bool)
+    Jc = constraint_jacobian(robot, robot.q_stand, mask)
+    if not len(Jc):
+        return free
+    rank = int(np.linalg.matrix_rank(Jc, tol=1e-6))
+    cols = Jc[:, 6:].copy()
+    scale = max(float(np.linalg.norm(Jc, axis=0).max()), 1e-12)
+    for _ in range(rank):
+        norms = np.linalg.norm(cols, axis=0)
+        j = int(np.argmax(norms))
+        if norms[j] < 1e-6 * scale:
+            break
+        free[6 + j] = True
+        e = cols[:, j] / norms[j]
+        cols -= np.outer(e, e @ cols)
+    return free
 
 
 class Bounds:
@@ -55,9 +71,8 @@ class Bounds:
         lo[v0] = hi[v0] = 0.0
         kf = layout.n_knots - 1
         sf, vf = layout.s_idx(kf), layout.v_idx(kf)
-        lo[vf[6:]] = hi[vf[6:]] = 0.0
-        if not stance_fixes_base(robot, task.contacts[-1]):
-            lo[vf[:6]] = hi[vf[:6]] = 0.0
+        at_rest = ~velocities_left_to_stance(robot, task.contacts[-1])
+        lo[vf[at_rest]] = hi[vf[at_rest]] = 0.0
         if task.final_joints == "standing":  # section IV.D.5 (else: any posture within the joint limits)
             # a leg whose foot ends in the air is free: standing, its foot would hang at the ground's height
             held = np.ones(layout.nv, dtype=bool)
