@@ -207,6 +207,20 @@ def test_sigint_stops_a_solve_cleanly_and_keeps_the_older_plan(tmp_path):
     assert stopped["interrupted"] == "SIGINT" and not stopped["converged"]
 
 
+def test_a_ctrl_c_during_the_imports_is_not_lost(tmp_path, monkeypatch):
+    """A Ctrl-C while a command's modules import is held until they are imported, then raised (CPython can swallow
+    a KeyboardInterrupt raised inside an import: once in 40 Ctrl-Cs the stairs plan then ran to its end)."""
+    from pdircol import cli
+
+    (tmp_path / "slow_module_for_ctrl_c.py").write_text(
+        "import os, signal\nos.kill(os.getpid(), signal.SIGINT)\nDONE = True\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.raises(KeyboardInterrupt):
+        cli._import_deferring_ctrl_c("slow_module_for_ctrl_c")
+    assert sys.modules["slow_module_for_ctrl_c"].DONE  # imported to its end, then interrupted
+    cli._import_deferring_ctrl_c("json")  # nothing held: nothing raised
+
+
 def test_max_time_bounds_the_whole_plan(tmp_path):
     import time
 

@@ -379,6 +379,7 @@ def main(argv=None) -> int:
         parser.print_help()
         return 2
     try:
+        _import_deferring_ctrl_c(COMMAND_MODULES[args.command])
         if args.command == "plan":
             return _cmd_plan(args)
         _check_finished(args.dir, args.force)
@@ -417,6 +418,32 @@ def main(argv=None) -> int:
 
 
 _KEYBOARD_INTERRUPT = False  # main() caught a Ctrl-C outside the solve (no plan written)
+
+# The modules a command needs, imported first (render's first: it selects offscreen OpenGL before MuJoCo loads).
+COMMAND_MODULES = {"plan": "pdircol.planner", "track": "pdircol.tracking", "render": "pdircol.viz.render",
+                   "plot": "pdircol.viz.plots", "view": "pdircol.viz.viewer"}  # fmt: skip
+
+
+def _import_deferring_ctrl_c(module: str) -> None:
+    """Import ``module`` (Pinocchio, IPOPT, MuJoCo: ~1 s) with a Ctrl-C held until the import is done, then raised.
+    CPython can swallow a KeyboardInterrupt raised inside an import ("Exception ignored in: <function
+    _get_module_lock.<locals>.cb>"): measured once in 40 Ctrl-Cs 0.2-3 s after the start of the stairs walk's plan,
+    which then ran to its end."""
+    import importlib
+    import signal
+
+    held = []
+    try:
+        previous = signal.signal(signal.SIGINT, lambda signum, frame: held.append(signum))
+    except ValueError:  # not the main thread: nothing to defer
+        importlib.import_module(module)
+        return
+    try:
+        importlib.import_module(module)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if held:
+        raise KeyboardInterrupt
 
 
 def entry() -> None:
