@@ -221,6 +221,21 @@ def test_a_ctrl_c_during_the_imports_is_not_lost(tmp_path, monkeypatch):
     cli._import_deferring_ctrl_c("json")  # nothing held: nothing raised
 
 
+def test_a_lost_ctrl_c_still_stops_the_plan(tmp_path, monkeypatch):
+    """A Ctrl-C whose KeyboardInterrupt CPython dropped (raised inside a weakref callback or ``__del__``) was recorded
+    by the command line's handler: the next solve stops at its first iteration, and a plan is never saved after it."""
+    import signal as signals
+
+    from pdircol import interrupts
+    from pdircol.ocp.task import load_task
+
+    task = load_task(ROOT / "tasks" / "jump_forward.toml")
+    monkeypatch.setattr(interrupts, "pending", signals.SIGINT)
+    p = plan(task, out=tmp_path / "run", progress=False)
+    assert p.interrupted == signals.SIGINT and p.solve.iterations == 0 and not (tmp_path / "run").exists()
+    assert (tmp_path / "run.interrupted" / "report.json").is_file()  # the best iterate, beside --out as always
+
+
 def test_max_time_bounds_the_whole_plan(tmp_path):
     import time
 

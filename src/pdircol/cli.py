@@ -12,6 +12,7 @@ import os
 import sys
 from pathlib import Path
 
+from . import interrupts
 from .errors import PdircolError
 
 EPILOG = """exit codes: 0 solved and accurate, 1 the solver did not converge or the plan misses the accuracy
@@ -378,6 +379,7 @@ def main(argv=None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
+    previous = interrupts.install()  # a Ctrl-C is recorded too, in case its KeyboardInterrupt is lost
     try:
         _import_deferring_ctrl_c(COMMAND_MODULES[args.command])
         if args.command == "plan":
@@ -414,6 +416,8 @@ def main(argv=None) -> int:
         if os.environ.get("PDIRCOL_DEBUG"):
             raise
         return 3
+    finally:
+        interrupts.uninstall(previous)
     return 2
 
 
@@ -425,10 +429,8 @@ COMMAND_MODULES = {"plan": "pdircol.planner", "track": "pdircol.tracking", "rend
 
 
 def _import_deferring_ctrl_c(module: str) -> None:
-    """Import ``module`` (Pinocchio, IPOPT, MuJoCo: ~1 s) with a Ctrl-C held until the import is done, then raised.
-    CPython can swallow a KeyboardInterrupt raised inside an import ("Exception ignored in: <function
-    _get_module_lock.<locals>.cb>"): measured once in 40 Ctrl-Cs 0.2-3 s after the start of the stairs walk's plan,
-    which then ran to its end."""
+    """Import ``module`` (Pinocchio, IPOPT, MuJoCo: ~1 s) with a Ctrl-C held until the import is done, then raised:
+    a KeyboardInterrupt raised inside an import can be dropped by CPython (:mod:`pdircol.interrupts`)."""
     import importlib
     import signal
 

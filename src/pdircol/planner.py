@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import interrupts
 from .accuracy import IntervalErrors, rollout_errors
 from .errors import TaskError
 from .model.coordinates import base_rpy, from_pinocchio
@@ -317,6 +318,8 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
     result = Plan(task, robot, tr, res, traj, report, errors, rounds, dense)
     if res.interrupted is not None:
         report["interrupted"] = signal.Signals(res.interrupted).name
+    if interrupts.pending is not None and res.interrupted is None:  # a Ctrl-C after the last solve, its
+        raise KeyboardInterrupt  # KeyboardInterrupt lost (pdircol.interrupts): nothing is written
     if out is not None:
         with locked(out):  # another plan saved into out at the same time waits (the check and the write are one)
             if res.interrupted is not None:  # never replaces what is in out: its best iterate goes beside it

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .. import interrupts
 from ..errors import PdircolError
 from ..ocp.transcription import Transcription
 from . import ipopt_c
@@ -147,6 +148,8 @@ class Interrupts:
         if threading.current_thread() is threading.main_thread():
             for s in (signal.SIGINT, signal.SIGTERM):
                 self._old[s] = signal.signal(s, self._handle)
+        if interrupts.pending is not None:  # a Ctrl-C before this solve whose KeyboardInterrupt was lost: stop at once
+            self.signal = interrupts.pending
         return self
 
     def _handle(self, signum, frame):
