@@ -29,8 +29,7 @@ def velocities_left_to_stance(robot: Robot, mask) -> np.ndarray:
     collocation error), ``rank Jc`` conditions; fixing all ``nv`` velocities, or all the joints' with four feet
     down (12 against the 6 that ``Jc v = 0`` leaves), repeats some of them up to the collocation error: nearly
     dependent equality constraints. On the jump the active Jacobian's smallest singular value was 4e-5 (of 113),
-    its singular vector the landing's impact, q-continuity and defects; with this choice it is 1e-2, as without
-    the impact's rows.
+    its singular vector the landing's impact, q-continuity and defects; with this choice it is 6e-3 (of 118).
     """
     free = np.zeros(robot.nv, dtype=bool)
     Jc = constraint_jacobian(robot, robot.q_stand, mask)
