@@ -33,6 +33,15 @@ DEFAULT_OPTIONS = {
     # neutral (median 330 vs 292, spread 76-795 either way).
     "limited_memory_max_history": 6,
     "limited_memory_aug_solver": "extended",
+    # A floor on the curvature of L-BFGS's initial matrix (sigma I, sigma = s'y / s's, in the scaled variables, all of
+    # order one; IPOPT's floor 1e-8): the steps in directions it has not seen yet stay short. Without it the trot's
+    # steps grew to norm 100-190 in its 9th-17th iterations, cut back by 5-9 line-search trials each. Measured over
+    # 53 shipped and minimal tasks from 3 starts each (bench/start_sensitivity.py; all 159 accurate each way): the
+    # medians summed 2902 -> 2493 iterations, the worst starts 3726 -> 2865 (floor 3: 2604 / 3005); jump_forward
+    # 39 40 41 -> 34 34 34, trot 30 30 30 (66 from a fourth) -> 31 31 31, jump_turn 94 -> 63, pace 94 -> 42,
+    # trot_over_blocks 131 -> 50, a1_jump 117 -> 71; slower: trot_over_beam 54 -> 118, walk_over_rough 48 -> 118,
+    # hyq_jump_back 37 -> 84, trot_t3 26 -> 54, a1_trot 29 -> 50.
+    "limited_memory_init_val_min": 10.0,
     "mu_strategy": "adaptive",
     # The adaptive barrier rose to mu ~ 6 on far-from-feasible starts (the objective is zero) while the duals grew to
     # 1e9 and the steps shrank to 1e-4 for hundreds of iterations (jump_forward_05: 359). Capped at 1, measured over
