@@ -108,10 +108,27 @@ def test_goal_equilibrium_ends_without_acceleration(jump, tmp_path):
 
 
 def test_warm_start_from_own_solution_is_fast(jump, tmp_path):
+    """From its own trajectory.npz (no multipliers in the file) a plan is re-solved at once: the start meets every
+    constraint of the zero-cost task, so IPOPT starts from zero multipliers at a KKT point."""
     res, out = jump
     again = plan(res.task, out=tmp_path, warm_start=str(out / "trajectory.npz"), progress=False)
-    assert again.solve.converged
-    assert again.solve.iterations <= max(10, res.solve.iterations // 2)
+    assert again.solve.converged and again.solve.iterations == 0
+    np.testing.assert_allclose(again.trajectory.q, res.trajectory.q, atol=1e-12)
+
+
+def test_zero_multipliers_only_for_a_start_that_is_a_solution(jump):
+    from pdircol.planner import build, multipliers_of_a_solution
+
+    res, _ = jump
+    tr = res.transcription
+    m = multipliers_of_a_solution(tr, res.solve.y, 1e-8)
+    assert m is not None and not any(np.any(v) for v in m.values())
+    assert len(m["g"]) == tr.constraint_structure().m and len(m["x_L"]) == tr.n
+    goal = {**res.task.goal, "x": (res.trajectory.q[-1, 0] + 0.01, np.inf)}  # the goal moved past the plan
+    _, moved = build(dataclasses.replace(res.task, goal=goal), res.mesh)
+    assert multipliers_of_a_solution(moved, res.solve.y, 1e-8) is None
+    _, costly = build(dataclasses.replace(res.task, cost={"torque": 1e-6}), res.mesh)
+    assert multipliers_of_a_solution(costly, res.solve.y, 1e-8) is None
 
 
 def test_a_plan_moved_with_its_start_is_a_plan(jump):

@@ -46,7 +46,7 @@ from .rundir import (
     read_report,
     write_json,
 )
-from .solvers.ipopt import SolveResult
+from .solvers.ipopt import DEFAULT_OPTIONS, SolveResult
 from .trajectory import Trajectory
 
 # Start near the solution: a small barrier parameter, the start kept (almost) where it is, and bound multipliers
@@ -289,6 +289,8 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
     # a Plan of the same problem size on the same mesh: its IPOPT multipliers too (the re-plan case)
     same = isinstance(start, Plan) and mesh is start.mesh and start.solve.n_constraints == tr.constraint_structure().m
     mult = start.solve.multipliers if same else None
+    if mult is None and y0 is not None:
+        mult = multipliers_of_a_solution(tr, y0, float(opts.get("constr_viol_tol", DEFAULT_OPTIONS["constr_viol_tol"])))
     limit = max_time if max_time is not None else float(task.solver.get("max_time", DEFAULT_MAX_TIME_S))
     tr, res, errors, rounds = solve_accurately(task, robot, tr, y0, opts, first, progress, build_start=t0,
                                                multipliers=mult, deadline=t0 + limit)  # fmt: skip
@@ -330,6 +332,22 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
                 target = Path(out)
             result.saved_to = result.save(target)
     return result
+
+
+def multipliers_of_a_solution(tr: Transcription, y0: np.ndarray, tol: float) -> dict | None:
+    """Zero multipliers for a start that already meets every bound and constraint of ``tr`` within ``tol``, when the
+    task has no cost: such a start is a KKT point with zero multipliers. (IPOPT's own at a plan of a zero-cost task
+    are of the order of its last barrier, largest 1.4e-6 on jump_forward; started without them, at ``mu / slack``,
+    the bound multipliers left anymal_jump re-solved from its own trajectory.npz 4e-4 dual infeasible, and IPOPT
+    took 18 iterations to Solved_To_Acceptable_Level.) None otherwise."""
+    if tr.cost_terms:
+        return None
+    off = max(float(np.max(tr.lb - y0, initial=0.0)), float(np.max(y0 - tr.ub, initial=0.0)))
+    st = tr.constraint_structure()
+    g = tr.constraint_values(np.clip(y0, tr.lb, tr.ub))
+    if max(off, float(np.max(st.lo - g, initial=0.0)), float(np.max(g - st.hi, initial=0.0))) > tol:
+        return None
+    return {"g": np.zeros(st.m), "x_L": np.zeros(tr.n), "x_U": np.zeros(tr.n)}
 
 
 def contact_strings(contacts) -> list[str]:
