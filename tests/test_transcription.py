@@ -134,3 +134,13 @@ def test_a_leg_whose_foot_ends_in_the_air_is_not_held_standing():
     fixed[held] = False  # the three stance legs' joints follow from their still feet
     assert np.all(tr.lb[vf[fixed]] == 0.0) and np.all(tr.ub[vf[fixed]] == 0.0)  # still at rest
     assert np.all(tr.lb[vf[held]] < 0.0) and np.all(tr.ub[vf[held]] > 0.0)
+
+
+def test_constraint_excess_is_the_distance_outside_the_bounds():
+    from pdircol.ocp.sparse import ConstraintStructure
+
+    st = ConstraintStructure(np.zeros(0, int), np.zeros(0, int), np.array([0.0, -1.0, 2.0, -np.inf]),
+                             np.array([0.0, 1.0, np.inf, 5.0]), ["a", "b", "c", "d"])  # fmt: skip
+    np.testing.assert_array_equal(st.excess([0.5, -3.0, 1.5, 4.0]), [0.5, 2.0, 0.5, 0.0])
+    assert st.violation([0.0, 0.0, 2.0, 5.0]) == 0.0
+    assert st.violation([0.0, np.nan, 2.0, 5.0]) == np.inf  # a NaN row is as violated as it gets

@@ -342,10 +342,9 @@ def multipliers_of_a_solution(tr: Transcription, y0: np.ndarray, tol: float) -> 
     took 18 iterations to Solved_To_Acceptable_Level.) None otherwise."""
     if tr.cost_terms:
         return None
-    off = max(float(np.max(tr.lb - y0, initial=0.0)), float(np.max(y0 - tr.ub, initial=0.0)))
+    y = np.clip(y0, tr.lb, tr.ub)
     st = tr.constraint_structure()
-    g = tr.constraint_values(np.clip(y0, tr.lb, tr.ub))
-    if max(off, float(np.max(st.lo - g, initial=0.0)), float(np.max(g - st.hi, initial=0.0))) > tol:
+    if float(np.max(np.abs(y - y0), initial=0.0)) > tol or st.violation(tr.constraint_values(y)) > tol:
         return None
     return {"g": np.zeros(st.m), "x_L": np.zeros(tr.n), "x_U": np.zeros(tr.n)}
 

@@ -57,9 +57,8 @@ def violations(tr, y, shown: float = SHOWN) -> list[dict]:
     rows as they are). Families whose rows all hold within ``shown`` are left out."""
     st, lay = tr.constraint_structure(), tr.layout
     g = np.asarray(tr.constraint_values(y), dtype=float)
-    excess = np.maximum(np.maximum(st.lo - g, g - st.hi), 0.0)
+    excess = st.excess(g)  # a NaN row is as violated as it gets
     nan = np.isnan(g)
-    excess = np.where(nan, np.inf, excess)  # a NaN row is as violated as it gets
     first = np.full(st.m, tr.n, dtype=int)
     np.minimum.at(first, np.asarray(st.rows, dtype=int), np.asarray(st.cols, dtype=int))
     n_w = lay.n_knots * lay.nw

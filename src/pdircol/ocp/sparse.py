@@ -66,6 +66,15 @@ class ConstraintStructure:
     def m(self) -> int:
         return len(self.lo)
 
+    def excess(self, g: np.ndarray) -> np.ndarray:
+        """How far every row of ``g`` lies outside its bounds: 0 within them, ``inf`` for a NaN row."""
+        g = np.asarray(g, dtype=float)
+        return np.where(np.isnan(g), np.inf, np.maximum(np.maximum(self.lo - g, g - self.hi), 0.0))
+
+    def violation(self, g: np.ndarray) -> float:
+        """The largest :meth:`excess` (0 with no rows)."""
+        return float(np.max(self.excess(g), initial=0.0))
+
     @property
     def nnz(self) -> int:
         return len(self.rows)

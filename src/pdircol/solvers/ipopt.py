@@ -295,13 +295,12 @@ def solve(tr: Transcription, y0: np.ndarray | None = None, options: dict | None 
         raise PdircolError(f"IPOPT options: IPOPT refused them when it started (Invalid_Option; of the options given: "
                            f"{given or 'none'}), e.g. a linear_solver this build lacks (it has mumps); change or "
                            "remove it (--ipopt, [solver] ipopt)")  # fmt: skip
-    g = np.asarray(info["g"])
-    viol = float(max(np.max(cb.cl - g, initial=0.0), np.max(g - cb.cu, initial=0.0)))
+    st = tr.constraint_structure()
+    viol = st.violation(info["g"])
     converged = code in (0, 1)
     if not converged and np.isfinite(cb.best[0]) and cb.best[0] < viol:
         y = cb.best[2]  # the most feasible iterate: its own violation is the one to report
-        g = np.asarray(tr.constraint_values(y))
-        viol = float(max(np.max(cb.cl - g, initial=0.0), np.max(g - cb.cu, initial=0.0)))
+        viol = st.violation(tr.constraint_values(y))
     return SolveResult(
         y=y, status=status, status_code=code, converged=converged, iterations=cb.iterations,
         objective=float(info["obj_val"]), solve_time_s=solve_time, build_time_s=build_time,
