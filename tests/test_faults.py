@@ -73,6 +73,7 @@ TASK_CASES = [  # (task file text, what the one line names)
     (BASE + "[solver]\nmax_iter = true\n", "solver.max_iter"),
     (BASE + '[solver]\ntol = "small"\n', "solver.tol"),
     (BASE + "[solver]\nmax_time = 0\n", "solver.max_time"),
+    (BASE + "[solver]\nstop_when_feasible = 1\n", "solver.stop_when_feasible"),
     (BASE + "[solver]\nipopt = 3\n", "solver.ipopt"),
     (BASE + '[solver]\nhessian_approximation = "exact"\n', "solver.hessian_approximation"),
     (BASE + "[solver.ipopt]\nno_such_option = 1\n", "IPOPT option no_such_option=1"),

@@ -131,6 +131,32 @@ def test_zero_multipliers_only_for_a_start_that_is_a_solution(jump):
     assert multipliers_of_a_solution(costly, res.solve.y, 1e-8) is None
 
 
+def test_a_zero_cost_solve_stops_at_a_kkt_point_with_zero_multipliers(jump):
+    """Without a cost the first iterate that meets every bound and constraint (to constr_viol_tol) is a KKT point with
+    zero multipliers: the solve stops there, earlier than IPOPT's own test, at a point as feasible. With a cost, or
+    with ``stop_when_feasible = false``, IPOPT's own test decides."""
+    from pdircol.planner import build, solver_options
+    from pdircol.solvers.ipopt import solve
+
+    res, _ = jump
+    tr = res.transcription
+    y0 = tr.initial_guess()
+    early = solve(tr, y0=y0, options=solver_options(res.task), progress=False)
+    assert early.termination == "feasible" and early.status == "Solve_Succeeded" and early.converged
+    assert early.constraint_violation <= 1e-8
+    assert tr.constraint_structure().violation(tr.constraint_values(early.y)) <= 1e-8
+    assert np.all(early.y >= tr.lb) and np.all(early.y <= tr.ub)
+    assert not any(np.any(v) for v in early.multipliers.values())
+    task = dataclasses.replace(res.task, solver={**res.task.solver, "stop_when_feasible": False})
+    _, tr_full = build(task, res.mesh)
+    full = solve(tr_full, y0=y0, options=solver_options(task), progress=False)
+    assert full.termination == "tolerance" and full.status == "Solve_Succeeded"
+    assert full.iterations > early.iterations
+    assert full.constraint_violation <= 1e-8
+    _, costly = build(dataclasses.replace(res.task, cost={"torque": 1e-6}), res.mesh)
+    assert _Problem(costly, y0, progress=False, feasible_tol=1e-8).feasible_tol is None
+
+
 def test_a_plan_moved_with_its_start_is_a_plan(jump):
     """Flat ground: a re-plan from a start 3 cm ahead and turned 5 deg (goal moved alike, y free) starts from the
     previous plan moved rigidly with its start, which solves it exactly (0 iterations), and agrees with it."""

@@ -222,6 +222,7 @@ def make_report(task: Task, res: SolveResult, traj: Trajectory, checks: dict, ex
         "task": task.name,
         "status": res.status,
         "solver_status": res.status,
+        "termination": res.termination,
         "converged": res.converged,
         "accurate": None,
         "iterations": res.iterations,

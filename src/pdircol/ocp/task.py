@@ -261,7 +261,10 @@ def _parse_cost(cost: dict) -> dict:
 
 
 def _parse_solver(solver: dict) -> dict:
-    check_keys(solver, ("tol", "max_iter", "max_time", "hessian_approximation", "ipopt"), "solver")
+    check_keys(solver, ("tol", "max_iter", "max_time", "hessian_approximation", "stop_when_feasible", "ipopt"),
+               "solver")  # fmt: skip
+    if not isinstance(solver.get("stop_when_feasible", True), bool):
+        raise TaskError("solver.stop_when_feasible", "must be true or false")
     if "hessian_approximation" in solver and solver["hessian_approximation"] not in ("limited-memory",):
         raise TaskError(
             "solver.hessian_approximation",

@@ -2,6 +2,13 @@
 
 Exact sparse first derivatives; the Hessian of the Lagrangian is approximated by L-BFGS (Pinocchio has no
 second derivatives of the constrained dynamics). Variables are scaled so that all are of order one.
+
+A task without a cost is a feasibility problem (the paper's formulation): every point that meets the bounds and
+constraints is a KKT point with zero multipliers (grad f = 0 = J' 0, complementarity 0), so such a solve stops at the
+first iterate that meets them within ``constr_viol_tol`` (:attr:`SolveResult.termination` ``"feasible"``) instead of
+running on until IPOPT's barrier multipliers have decayed below ``tol``. The trot was feasible (3.7e-10) at its 19th
+of 31 iterations, and its violation rose again to 1e-3 in the tail while the dual infeasibility came down.
+``[solver] stop_when_feasible = false`` keeps IPOPT's own test.
 """
 
 from __future__ import annotations
@@ -134,6 +141,9 @@ class SolveResult:
     timing: dict = field(default_factory=dict)
     interrupted: int | None = None  # the signal (SIGINT, SIGTERM) that stopped the solve, if one did
     multipliers: dict | None = field(default=None, repr=False)  # IPOPT's at the end: g, x_L, x_U (scaled problem)
+    # "tolerance": IPOPT's own convergence test (or its failure); "feasible": a zero-cost problem stopped at its first
+    # iterate that meets every bound and constraint within constr_viol_tol, a KKT point with zero multipliers
+    termination: str = "tolerance"
 
 
 # Starting from a previous solution and its multipliers: keep the point and the multipliers where they are (IPOPT's
@@ -174,7 +184,8 @@ class Interrupts:
 class _Problem:
     """cyipopt callbacks in scaled variables ``z = y / scale``."""
 
-    def __init__(self, tr: Transcription, y0: np.ndarray, progress, interrupts: Interrupts | None = None):
+    def __init__(self, tr: Transcription, y0: np.ndarray, progress, interrupts: Interrupts | None = None,
+                 feasible_tol: float | None = None):
         self.tr = tr
         self.interrupts = interrupts
         self.progress = progress
@@ -196,6 +207,9 @@ class _Problem:
         self.best = (np.inf, np.inf, y0.copy())  # (violation, objective, y)
         self.iterations = 0
         self.last_y = y0.copy()
+        self.structure = st
+        self.feasible_tol = None if tr.cost_terms else feasible_tol
+        self.feasible_y = None  # set when a zero-cost solve stopped at a feasible iterate (:func:`solve`)
 
     def objective(self, z):
         t = time.perf_counter()
@@ -243,8 +257,27 @@ class _Problem:
                 key = (max(inf_pr, 1e-9), obj_value)
                 if key < self.best[:2]:
                     self.best = (key[0], key[1], y.copy())
+                if self.feasible_tol is not None and self._feasible(y, np.asarray(it["g"])):
+                    self._print_progress(iter_count, obj_value, inf_pr, inf_du, barrier, alpha_pr, alg_mod)
+                    return False  # a KKT point with zero multipliers: solve() reports it as solved
         except Exception:  # older cyipopt: no iterate access; the final x is still returned
             pass
+        self._print_progress(iter_count, obj_value, inf_pr, inf_du, barrier, alpha_pr, alg_mod)
+        return True
+
+    def _feasible(self, y, g) -> bool:
+        """Whether ``y`` (clipped onto the variable bounds, which IPOPT relaxes by ``bound_relax_factor``) meets every
+        constraint within :attr:`feasible_tol`; if so it is kept in :attr:`feasible_y`."""
+        st, tol = self.structure, self.feasible_tol
+        if st.violation(g) > tol:
+            return False
+        yc = np.clip(y, self.tr.lb, self.tr.ub)
+        if float(np.max(np.abs(yc - y), initial=0.0)) > tol and st.violation(self.tr.constraint_values(yc)) > tol:
+            return False
+        self.feasible_y = yc
+        return True
+
+    def _print_progress(self, iter_count, obj_value, inf_pr, inf_du, barrier, alpha_pr, alg_mod):
         if self.progress:
             if iter_count % 20 == 0:
                 print(f"{'iter':>5} {'objective':>12} {'inf_pr':>9} {'inf_du':>9} {'lg(mu)':>6} {'alpha':>8}",
@@ -252,7 +285,6 @@ class _Problem:
             lgmu = np.log10(barrier) if barrier > 0 else -np.inf  # IPOPT's barrier parameter (not friction)
             print(f"{iter_count:5d} {obj_value:12.5e} {inf_pr:9.2e} {inf_du:9.2e} {lgmu:6.1f} {alpha_pr:8.2e}"
                   f"{' r' if alg_mod else ''}", file=sys.stderr, flush=True)  # fmt: skip
-        return True
 
 
 def solve(tr: Transcription, y0: np.ndarray | None = None, options: dict | None = None, progress: bool = True,
@@ -263,9 +295,10 @@ def solve(tr: Transcription, y0: np.ndarray | None = None, options: dict | None 
     t_build = time.perf_counter() if build_start is None else build_start
     y0 = tr.initial_guess() if y0 is None else np.clip(y0, tr.lb, tr.ub)
     interrupts = Interrupts()
-    cb = _Problem(tr, y0, progress, interrupts)
     opts = dict(DEFAULT_OPTIONS)
     opts.update(options or {})
+    stop = tr.task.solver.get("stop_when_feasible", True)
+    cb = _Problem(tr, y0, progress, interrupts, feasible_tol=float(opts["constr_viol_tol"]) if stop else None)
     # ipopt_c.Problem (memcpy copies of the callback results) unless PDIRCOL_IPOPT=cyipopt or no libipopt
     nlp = ipopt_c.problem_class()(n=tr.n, m=cb.m, problem_obj=cb, lb=tr.lb / cb.scale, ub=tr.ub / cb.scale,
                           cl=cb.cl, cu=cb.cu)  # fmt: skip
@@ -288,6 +321,12 @@ def solve(tr: Transcription, y0: np.ndarray | None = None, options: dict | None 
     solve_time = time.perf_counter() - t0
     y = np.asarray(z) * cb.scale
     code = int(info["status"])
+    mult = {k: np.array(info[f"mult_{k}"], dtype=float) for k in ("g", "x_L", "x_U")}
+    termination = "tolerance"
+    if cb.feasible_y is not None and interrupts.signal is None:  # stopped at a KKT point of the zero-cost problem
+        y, code, termination = cb.feasible_y, 0, "feasible"
+        mult = {k: np.zeros_like(v) for k, v in mult.items()}
+        info["g"] = tr.constraint_values(y)
     status = STATUS.get(code, str(code))
     if code == -12 and interrupts.signal is None:  # set without complaint, refused when IPOPT starts
         given = ", ".join(f"{k}={v!r}" for k, v in (options or {}).items()
@@ -306,5 +345,5 @@ def solve(tr: Transcription, y0: np.ndarray | None = None, options: dict | None 
         objective=float(info["obj_val"]), solve_time_s=solve_time, build_time_s=build_time,
         n_variables=tr.n, n_constraints=cb.m, constraint_violation=viol,
         timing={"evaluation_s": cb.eval_time, "evaluations": dict(cb.n_evals)}, interrupted=interrupts.signal,
-        multipliers={k: np.array(info[f"mult_{k}"], dtype=float) for k in ("g", "x_L", "x_U")},
+        multipliers=mult, termination=termination,
     )  # fmt: skip
