@@ -12,6 +12,27 @@ ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.skipif(not ipopt_c.available(), reason="libipopt of cyipopt-wheels not found")
 
 
+def test_an_evaluation_error_only_cuts_the_step():
+    """cyipopt's ``CyIpoptEvaluationError`` from the objective at IPOPT's first trial point tells IPOPT that the
+    evaluation failed (it cuts the step back) and is not re-raised: the solve still reaches the optimum."""
+    from cyipopt.exceptions import CyIpoptEvaluationError
+
+    class Fussy(HS071):
+        calls = failed = 0
+
+        def objective(self, x):
+            Fussy.calls += 1
+            if Fussy.calls == 2:
+                Fussy.failed += 1
+                raise CyIpoptEvaluationError("outside the model")
+            return HS071.objective(self, x)
+
+    _, nlp = hs071(Fussy())
+    x, info = nlp.solve([1.0, 5.0, 5.0, 1.0])
+    assert info["status"] == 0 and Fussy.failed > 0
+    np.testing.assert_allclose(x, [1.0, 4.743, 3.8211, 1.3794], atol=1e-3)
+
+
 class HS071:
     """min x1 x4 (x1 + x2 + x3) + x3  s.t.  x1 x2 x3 x4 >= 25,  sum x_i^2 = 40,  1 <= x <= 5."""
 

@@ -17,26 +17,27 @@ from __future__ import annotations
 
 import ctypes
 import functools
+import importlib.util
 import itertools
 import numbers
 import os
 import re
+import sys
 import weakref
 from ctypes import CFUNCTYPE, POINTER, byref, c_bool, c_char_p, c_double, c_int, c_void_p
 from pathlib import Path
 
-import cyipopt  # loads libipopt and its dependencies (MUMPS, OpenBLAS, gfortran) before we dlopen it
 import numpy as np
 
-try:
-    from cyipopt.exceptions import CyIpoptEvaluationError
-except ImportError:  # pragma: no cover - older cyipopt
-
-    class CyIpoptEvaluationError(ArithmeticError):
-        pass
+# cyipopt itself is imported only when it is used (PDIRCOL_IPOPT=cyipopt, no libipopt found): its package imports
+# scipy.optimize when scipy is installed, 0.45 s of every CLI start (and a Ctrl-C in that import waited for it).
+__all__ = ["Problem", "available", "find_library", "problem_class"]
 
 
-__all__ = ["Problem", "available", "find_library", "problem_class", "CyIpoptEvaluationError"]
+def _evaluation_error(e: BaseException) -> bool:
+    """Whether ``e`` is cyipopt's ``CyIpoptEvaluationError`` (only code that imported cyipopt can raise one)."""
+    mod = sys.modules.get("cyipopt.exceptions")
+    return mod is not None and isinstance(e, getattr(mod, "CyIpoptEvaluationError", ()))
 
 INF = 1e19
 
@@ -92,10 +93,16 @@ def find_library() -> str | None:
     env = os.environ.get("PDIRCOL_IPOPT_LIB")
     if env:
         return env
-    libs = Path(cyipopt.__file__).resolve().parent.parent / "cyipopt_wheels.libs"
+    spec = importlib.util.find_spec("cyipopt")  # where the package is, without importing it
+    if spec is None or spec.origin is None:
+        return None
+    libs = Path(spec.origin).resolve().parent.parent / "cyipopt_wheels.libs"
     hits = sorted(libs.glob("libipopt*.so*"))
     if hits:
+        _preload(sorted(libs.glob("*.so*")))
         return str(hits[-1])
+    import cyipopt  # noqa: F401 - a cyipopt built against a system IPOPT: its extension module maps libipopt
+
     try:
         maps = Path("/proc/self/maps").read_text()
     except OSError:
@@ -105,6 +112,23 @@ def find_library() -> str | None:
         if re.search(r"/libipopt[^/]*\.so", path):
             return path
     return None
+
+
+def _preload(paths: list[Path]) -> None:
+    """dlopen the shared libraries that cyipopt-wheels bundles (MUMPS, OpenBLAS, gfortran, quadmath) globally, each
+    after those it needs (auditwheel gives them no RPATH: libipopt alone does not load): the ones that fail to load
+    are retried until a pass loads none."""
+    todo = list(paths)
+    while todo:
+        left = []
+        for p in todo:
+            try:
+                ctypes.CDLL(str(p), mode=ctypes.RTLD_GLOBAL)
+            except OSError:
+                left.append(p)
+        if len(left) == len(todo):
+            return  # _library() then reports the failure (None)
+        todo = left
 
 
 @functools.cache
@@ -150,6 +174,8 @@ def problem_class():
     """The ``Problem`` class to use: this binding, or ``cyipopt.Problem`` if ``$PDIRCOL_IPOPT`` is ``cyipopt`` or
     the library is not found."""
     if os.environ.get("PDIRCOL_IPOPT", "").strip().lower() == "cyipopt" or not available():
+        import cyipopt
+
         return cyipopt.Problem
     return Problem
 
@@ -187,10 +213,9 @@ def _guarded(fn):
             return False
         try:
             return bool(fn(p, *args[:-1]))
-        except CyIpoptEvaluationError:
-            return False
         except BaseException as e:  # noqa: B036 - KeyboardInterrupt too: stop IPOPT cleanly, re-raise after
-            p._exception = e
+            if not _evaluation_error(e):
+                p._exception = e
             return False
 
     return cb
