@@ -137,7 +137,12 @@ def _library() -> ctypes.CDLL | None:
     if path is None:
         return None
     try:
-        lib = ctypes.CDLL(path, mode=ctypes.RTLD_GLOBAL)
+        try:
+            lib = ctypes.CDLL(path, mode=ctypes.RTLD_GLOBAL)
+        except OSError:  # e.g. $PDIRCOL_IPOPT_LIB naming a bundled libipopt: cyipopt's import loads what it needs
+            import cyipopt  # noqa: F401
+
+            lib = ctypes.CDLL(path, mode=ctypes.RTLD_GLOBAL)
         f = lib.CreateIpoptProblem
         f.restype = c_void_p
         f.argtypes = [_ipindex, _pnum, _pnum, _ipindex, _pnum, _pnum, _ipindex, _ipindex, _ipindex,
