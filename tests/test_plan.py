@@ -139,6 +139,7 @@ def test_a_zero_cost_solve_stops_at_a_kkt_point_with_zero_multipliers(jump):
     from pdircol.solvers.ipopt import solve
 
     res, _ = jump
+    assert res.report["termination"] == "feasible" and all(r["termination"] == "feasible" for r in res.rounds)
     tr = res.transcription
     y0 = tr.initial_guess()
     early = solve(tr, y0=y0, options=solver_options(res.task), progress=False)

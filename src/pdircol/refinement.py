@@ -51,7 +51,7 @@ def _round_record(i, tr, res, errors, ratio, split) -> dict:
     return {
         "round": i, "knots": tr.mesh.n_instants, "knots_per_phase": list(tr.mesh.knots),
         "intervals": tr.layout.n_intervals, "split": split, "status": res.status, "iterations": res.iterations,
-        "solve_time_s": res.solve_time_s,
+        "termination": res.termination, "solve_time_s": res.solve_time_s,
         "build_time_s": res.build_time_s, "max_error": worst, "max_error_ratio": float(ratio.max(initial=0.0)),
         "intervals_over_tolerance": int(np.sum(ratio > 1.0)),
     }  # fmt: skip
