@@ -8,7 +8,9 @@ constraints is a KKT point with zero multipliers (grad f = 0 = J' 0, complementa
 first iterate that meets them within ``constr_viol_tol`` (:attr:`SolveResult.termination` ``"feasible"``) instead of
 running on until IPOPT's barrier multipliers have decayed below ``tol``. The trot was feasible (3.7e-10) at its 19th
 of 31 iterations, and its violation rose again to 1e-3 in the tail while the dual infeasibility came down.
-``[solver] stop_when_feasible = false`` keeps IPOPT's own test.
+Measured over 17 shipped and 26 minimal tasks from 3 starts each (``bench/start_sensitivity.py``, all 129 solves
+accurate either way): the medians summed 1666 -> 1447 iterations, the worst starts 1898 -> 1647; fewer on 42 of the
+43, more on jump_forward_05 (41 -> 42). ``[solver] stop_when_feasible = false`` keeps IPOPT's own test.
 """
 
 from __future__ import annotations
