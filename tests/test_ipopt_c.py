@@ -184,6 +184,23 @@ def test_trot_first_iterations_match_cyipopt(monkeypatch):
     assert a.timing["evaluations"] == b.timing["evaluations"]
 
 
+def test_both_backends_stop_a_zero_cost_solve_at_the_same_feasible_iterate(monkeypatch, jump_plan):
+    """The feasible stop (pdircol.solvers.ipopt) reads the iterate through either binding alike."""
+    from pdircol.planner import solver_options
+    from pdircol.solvers.ipopt import solve
+
+    plan, _ = jump_plan
+    tr = plan.transcription
+    y0 = tr.initial_guess()
+    res = {}
+    for backend in ("cyipopt", "c"):
+        monkeypatch.setenv("PDIRCOL_IPOPT", backend)
+        res[backend] = solve(tr, y0=y0, options=solver_options(plan.task), progress=False)
+    a, b = res["cyipopt"], res["c"]
+    assert a.termination == b.termination == "feasible" and a.iterations == b.iterations
+    np.testing.assert_allclose(b.y, a.y, rtol=1e-8, atol=1e-12)
+
+
 def test_backend_selection(monkeypatch):
     import cyipopt
 
