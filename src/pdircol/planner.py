@@ -46,7 +46,7 @@ from .rundir import (
     read_report,
     write_json,
 )
-from .solvers.ipopt import DEFAULT_OPTIONS, SolveResult
+from .solvers.ipopt import DEFAULT_OPTIONS, SolveResult, kkt_point_of_zero_cost
 from .trajectory import Trajectory
 
 # Start near the solution: a small barrier parameter, the start kept (almost) where it is, and bound multipliers
@@ -341,13 +341,9 @@ def multipliers_of_a_solution(tr: Transcription, y0: np.ndarray, tol: float) -> 
     are of the order of its last barrier, largest 1.4e-6 on jump_forward; started without them, at ``mu / slack``,
     the bound multipliers left anymal_jump re-solved from its own trajectory.npz 4e-4 dual infeasible, and IPOPT
     took 18 iterations to Solved_To_Acceptable_Level.) None otherwise."""
-    if tr.cost_terms:
+    if kkt_point_of_zero_cost(tr, y0, tol) is None:
         return None
-    y = np.clip(y0, tr.lb, tr.ub)
-    st = tr.constraint_structure()
-    if float(np.max(np.abs(y - y0), initial=0.0)) > tol or st.violation(tr.constraint_values(y)) > tol:
-        return None
-    return {"g": np.zeros(st.m), "x_L": np.zeros(tr.n), "x_U": np.zeros(tr.n)}
+    return {"g": np.zeros(tr.constraint_structure().m), "x_L": np.zeros(tr.n), "x_U": np.zeros(tr.n)}
 
 
 def contact_strings(contacts) -> list[str]:

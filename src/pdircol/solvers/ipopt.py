@@ -211,7 +211,7 @@ class _Problem:
         self.last_y = y0.copy()
         self.structure = st
         self.feasible_tol = None if tr.cost_terms else feasible_tol
-        self.feasible_y = None  # set when a zero-cost solve stopped at a feasible iterate (:func:`solve`)
+        self.feasible = None  # (y, g) where a zero-cost solve stopped at a feasible iterate (:func:`solve`)
 
     def objective(self, z):
         t = time.perf_counter()
@@ -259,24 +259,14 @@ class _Problem:
                 key = (max(inf_pr, 1e-9), obj_value)
                 if key < self.best[:2]:
                     self.best = (key[0], key[1], y.copy())
-                if self.feasible_tol is not None and self._feasible(y, np.asarray(it["g"])):
+                if self.feasible_tol is not None:
+                    self.feasible = kkt_point_of_zero_cost(self.tr, y, self.feasible_tol, np.asarray(it["g"]))
+                if self.feasible is not None:
                     self._print_progress(iter_count, obj_value, inf_pr, inf_du, barrier, alpha_pr, alg_mod)
                     return False  # a KKT point with zero multipliers: solve() reports it as solved
         except Exception:  # older cyipopt: no iterate access; the final x is still returned
             pass
         self._print_progress(iter_count, obj_value, inf_pr, inf_du, barrier, alpha_pr, alg_mod)
-        return True
-
-    def _feasible(self, y, g) -> bool:
-        """Whether ``y`` (clipped onto the variable bounds, which IPOPT relaxes by ``bound_relax_factor``) meets every
-        constraint within :attr:`feasible_tol`; if so it is kept in :attr:`feasible_y`."""
-        st, tol = self.structure, self.feasible_tol
-        if st.violation(g) > tol:
-            return False
-        yc = np.clip(y, self.tr.lb, self.tr.ub)
-        if float(np.max(np.abs(yc - y), initial=0.0)) > tol and st.violation(self.tr.constraint_values(yc)) > tol:
-            return False
-        self.feasible_y = yc
         return True
 
     def _print_progress(self, iter_count, obj_value, inf_pr, inf_du, barrier, alpha_pr, alg_mod):
@@ -287,6 +277,23 @@ class _Problem:
             lgmu = np.log10(barrier) if barrier > 0 else -np.inf  # IPOPT's barrier parameter (not friction)
             print(f"{iter_count:5d} {obj_value:12.5e} {inf_pr:9.2e} {inf_du:9.2e} {lgmu:6.1f} {alpha_pr:8.2e}"
                   f"{' r' if alg_mod else ''}", file=sys.stderr, flush=True)  # fmt: skip
+
+
+def kkt_point_of_zero_cost(tr: Transcription, y: np.ndarray, tol: float, g: np.ndarray | None = None):
+    """``(y', g(y'))`` with ``y'`` = ``y`` clipped onto the variable bounds (IPOPT relaxes them by
+    ``bound_relax_factor``) when the task has no cost and ``y'`` meets every constraint within ``tol``: a KKT point
+    with zero multipliers. None otherwise. ``g``: the constraint values at ``y`` if known (then evaluated again only
+    if the clipping moved ``y``). The one test of both the solve's feasible stop and the planner's zero multipliers
+    for a warm start (:func:`pdircol.planner.multipliers_of_a_solution`)."""
+    if tr.cost_terms:
+        return None
+    st = tr.constraint_structure()
+    if g is not None and st.violation(g) > tol:
+        return None
+    yc = np.clip(y, tr.lb, tr.ub)
+    if g is None or not np.array_equal(yc, y):
+        g = tr.constraint_values(yc)
+    return (yc, g) if st.violation(g) <= tol else None
 
 
 def solve(tr: Transcription, y0: np.ndarray | None = None, options: dict | None = None, progress: bool = True,
@@ -325,10 +332,9 @@ def solve(tr: Transcription, y0: np.ndarray | None = None, options: dict | None 
     code = int(info["status"])
     mult = {k: np.array(info[f"mult_{k}"], dtype=float) for k in ("g", "x_L", "x_U")}
     termination = "tolerance"
-    if cb.feasible_y is not None and interrupts.signal is None:  # stopped at a KKT point of the zero-cost problem
-        y, code, termination = cb.feasible_y, 0, "feasible"
+    if cb.feasible is not None and interrupts.signal is None:  # stopped at a KKT point of the zero-cost problem
+        (y, info["g"]), code, termination = cb.feasible, 0, "feasible"
         mult = {k: np.zeros_like(v) for k, v in mult.items()}
-        info["g"] = tr.constraint_values(y)
     status = STATUS.get(code, str(code))
     if code == -12 and interrupts.signal is None:  # set without complaint, refused when IPOPT starts
         given = ", ".join(f"{k}={v!r}" for k, v in (options or {}).items()
