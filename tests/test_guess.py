@@ -1,6 +1,8 @@
 """The default initial guess around flight phases: the stance phases wind up in place unless that needs friction the
 ground does not give; then the base moves through them at a speed that is continuous and piecewise linear."""
 
+import dataclasses
+
 import numpy as np
 
 from pdircol.model.coordinates import from_pinocchio
@@ -60,13 +62,13 @@ def test_a_long_jump_starts_moving_through_the_stance_where_winding_up_would_sli
     mg = robot.mass * robot.gravity
     y = tr.initial_guess()
     wind_up = np.clip(tr._sketch()[0], tr.lb, tr.ub)
-    assert tr.cone_violation(wind_up) > 2 * WIND_UP_FRICTION_SLACK * mg  # 0.27 m g beyond the cone
-    assert tr.cone_violation(y) < 0.4 * tr.cone_violation(wind_up)  # 0.10 m g
+    assert tr.cone_violation(wind_up) > 2 * WIND_UP_FRICTION_SLACK * mg  # 0.29 m g beyond the cone
+    assert tr.cone_violation(y) < 0.4 * tr.cone_violation(wind_up)  # 0.11 m g
     S = tr.split(y)[0]
     stance = tr.layout.phase_knots[0]
     assert np.all(np.diff(S[stance, 0]) >= -1e-9) and S[stance[-1], 0] > 0.05  # leaning forward at take-off
     # a short jump keeps the wind-up (within the cones): the guess is the wind-up sketch
-    _, short = build(_jump(0.2))
+    _, short = build(_jump(0.15))
     assert np.array_equal(short.initial_guess(), np.clip(short._sketch()[0], short.lb, short.ub))
     assert np.allclose(from_pinocchio(robot.q_stand)[6:], S[0, 6:])
 
@@ -115,3 +117,30 @@ def test_a_quarter_turn_in_one_walk_cycle_keeps_every_stance_foot_within_reach()
     assert worst < 2 * REACH_TOLERANCE
     yaw = np.degrees(S[:, 5])
     assert np.all(np.diff(yaw) > -2.0) and abs(yaw[-1] - 90.0) < 1e-6  # still a turn, smooth, to the goal
+
+
+def test_the_guess_flies_each_flight_for_its_ballistic_arc():
+    from pdircol.model.terrain import FLAT, Terrain
+    from pdircol.ocp.guess import flight_time
+
+    robot, tr = build(_jump(0.5))
+    g, h = robot.gravity, robot.leg_height
+    start = from_pinocchio(robot.q_stand)
+    goal = start.copy()
+    # in place (or turning): the pendulum time
+    assert abs(flight_time(robot, FLAT, start, goal, 1) - np.sqrt(h / g)) < 1e-12
+    # far: the 45 deg arc over the distance, split among the flights
+    goal[0] = 1.0
+    assert abs(flight_time(robot, FLAT, start, goal, 1) - np.sqrt(2.0 / g)) < 1e-12
+    assert abs(flight_time(robot, FLAT, start, goal, 2) - np.sqrt(1.0 / g)) < 1e-12
+    # onto a 0.15 m box under every final foot: the apex r = g T0^2 / 8 of the flat arc above the landing;
+    # down from it: r above the take-off, then a fall of r + 0.15
+    box = Terrain.from_dict({"boxes": [{"x": [0.5, 3.0], "y": [-1.0, 1.0], "height": 0.15}]})
+    r = 2.0 / 8
+    up, down = flight_time(robot, box, start, goal, 1), flight_time(robot, box, goal, start, 1)
+    assert abs(up - down) < 1e-12 and abs(up - np.sqrt(2 * (r + 0.15) / g) - np.sqrt(2 * r / g)) < 1e-12
+    # the guess's flight lasts it (the goal's target is x = 0.5); a task's [guess] dt keeps every step at its value
+    lay = tr.layout
+    assert abs(tr.initial_guess()[lay.dt_slice][lay.phase_intervals[1]].sum() - np.sqrt(1.0 / g)) < 1e-9
+    _, tr2 = build(dataclasses.replace(_jump(0.5), guess={"dt": 0.05}))
+    assert np.allclose(tr2.initial_guess()[lay.dt_slice][lay.phase_intervals[1]], 0.05)

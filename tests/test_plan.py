@@ -204,7 +204,7 @@ def test_checks_report_plans_that_break_them(jump):
     strong = dataclasses.replace(traj, tau=2.0 * traj.tau)
     assert strong.checks(0.4)["torque_limit_ratio_max"] > 1.0
     # joint speeds within HyQ's 12 rad/s at knots and midpoints (MidpointJointVelocity), so at 250 Hz up to the
-    # spline's small overshoot between them; twice as fast breaks it
+    # spline's small overshoot between them; faster than the limit breaks it
     assert ok["joint_velocity_limit_ratio_max"] <= 1.02
     # the landing's impulses in the friction cone (ImpulseFriction), up to the cone's smoothing; a narrower one not
     from pdircol.model.friction import IMPULSE_EPS
@@ -215,8 +215,8 @@ def test_checks_report_plans_that_break_them(jump):
 
     off = Transcription(dataclasses.replace(res.task, impulse_friction=False), res.robot).constraint_structure().names
     assert "impulse_friction" not in off and "impulse_friction" in res.transcription.constraint_structure().names
-    fast = dataclasses.replace(traj, v=2.0 * traj.v)
-    assert fast.checks(0.4)["joint_velocity_limit_ratio_max"] > 1.0
+    fast = dataclasses.replace(traj, v=2.0 / ok["joint_velocity_limit_ratio_max"] * traj.v)  # twice the limit
+    assert fast.checks(0.4)["joint_velocity_limit_ratio_max"] > 1.2
     plan = dataclasses.replace(res, trajectory=dataclasses.replace(traj, tau=1.05 * traj.tau))
     v = verify(plan)  # 5 % more torque than planned: the robot no longer reaches the next knots
     assert not v["accurate"] and v["rollout_position_error_max_m"] > res.task.accuracy.position

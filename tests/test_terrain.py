@@ -189,7 +189,9 @@ def test_flat_ground_is_bit_for_bit_what_it_was():
     ref = np.load(ROOT / "tests" / "data" / "flat_reference.npz")
     same = functools.partial(np.testing.assert_allclose, rtol=1e-12, atol=1e-12)
     for name in ("jump_forward", "trot"):
-        _, tr = build(load_task(ROOT / "tasks" / f"{name}.toml"))
+        task = load_task(ROOT / "tasks" / f"{name}.toml")
+        # the stored guess's flight of 0.05 s steps (now ocp.guess.flight_time unless [guess] dt is given)
+        _, tr = build(dataclasses.replace(task, guess={"dt": 0.05}))
         y0, lay = tr.initial_guess(), tr.layout
         torque = np.zeros(len(y0), dtype=bool)
         torque[lay.w_cols[:, lay.nx :].ravel()] = True
@@ -283,7 +285,8 @@ def test_start_on_a_ramp_stands_tilted_with_it_and_the_guess_keeps_its_height(al
     assert np.degrees(np.arctan2(heading[1], heading[0])) == pytest.approx(30.0, abs=1e-9)
     S = tr.split(tr.initial_guess())[0]
     lifted = S[:, 2] - terrain.height(S[:, 0], S[:, 1])
-    assert np.all(np.abs(lifted - lifted[0]) < 0.05)  # no knot raised by the ramp's height again (0.17 here)
+    # no knot raised by the ramp's height again (0.17 here); the flight's ballistic apex is 0.05 m
+    assert np.all(np.abs(lifted - lifted[0]) < 0.1)
 
 
 @pytest.mark.parametrize("ramp, message", [

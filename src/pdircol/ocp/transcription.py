@@ -26,7 +26,7 @@ from .costs import CostTerm, task_costs
 from .defaults import DERIVED, resolve
 from .evaluation import Evaluator
 from .footholds import assign, start_pose
-from .guess import WIND_UP_FRICTION_SLACK, sketch
+from .guess import WIND_UP_FRICTION_SLACK, flight_time, sketch
 from .layout import Layout
 from .mesh import Mesh
 from .sparse import Assembly, ConstraintStructure, Order
@@ -126,6 +126,12 @@ class Transcription:
         dt = float(t.guess.get("dt", 0.05))
         lo, hi = self.lb[lay.dt_slice], self.ub[lay.dt_slice]
         dts = np.clip(np.full(lay.n_intervals, dt), lo, hi)
+        flights = [p for p, m in enumerate(t.contacts) if not any(m)]
+        if flights and "dt" not in t.guess:  # each flight as long as its ballistic arc
+            t_flight = flight_time(self.robot, t.terrain, self.bounds.s_start, self.bounds.goal_target, len(flights))
+            for p in flights:
+                iv = lay.phase_intervals[p]
+                dts[iv] = np.clip(t_flight / len(iv), lo[iv], hi[iv])
         for p, iv in enumerate(lay.phase_intervals):
             need = max(t.phase_duration[0], t.flight_duration[0] if not any(t.contacts[p]) else 0.0)
             if len(iv) and dts[iv].sum() < need:
