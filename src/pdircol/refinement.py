@@ -30,7 +30,15 @@ from .trajectory import Trajectory
 # take full steps away from the bounds again. Measured over the 24 minimal tasks and the 17 shipped ones (total
 # solve time of all rounds): mean 2.45 s, worst 9.4 s; with the planner's WARM_START_OPTIONS mean 2.92 s, worst
 # 9.9 s; with IPOPT's defaults (bound push 1e-2) the plan drifts from the previous round and needs more rounds.
-REFINE_START_OPTIONS = {"mu_init": 1e-4, "bound_push": 1e-4, "bound_frac": 1e-4, "bound_mult_init_method": "mu-based"}
+# Pushes of 1e-3 / 1e-5 (stop 30, 34 shipped and 26 minimal tasks): 2534 -> 3689 / 2542 iterations.
+# The adaptive barrier never falls back to its monotone mode in a refinement round: there it had held mu at 1e-4.1
+# for 130 iterations of steps cut to 1e-3..1e-2 by the fraction to the boundary (trot_up_stairs' round 1: 141
+# iterations for a start 0.38 from feasible). Measured (stop 30, one start each, all accurate either way): the 34
+# shipped and 26 minimal tasks 2534 -> 2274 iterations, 183 -> 150 s (fewer on 11, more on 2: pace 35 -> 36,
+# trot_up_ramp 44 -> 45; trot_up_stairs 226 -> 120, walk_up_stairs 149 -> 114, hop_down_from_box 145 -> 71); the 80
+# user tasks 4397 -> 4192 (fewer on 19, more on 7, at most +7: the leap 686 -> 693).
+REFINE_START_OPTIONS = {"mu_init": 1e-4, "bound_push": 1e-4, "bound_frac": 1e-4, "bound_mult_init_method": "mu-based",
+                        "adaptive_mu_globalization": "never-monotone-mode"}
 
 
 def interval_ratios(task: Task, traj: Trajectory, errors: IntervalErrors) -> np.ndarray:
