@@ -106,8 +106,7 @@ def test_a_shank_that_cuts_the_beam_is_lifted_over_it(tmp_path):
     rep = rundir.read_report(tmp_path / "beam")
     body = [r["body_clearance_min_m"] for r in rep["refinement"]]
     assert body[-1] >= -p.task.penetration_tolerance
-    tol = p.task.penetration_tolerance
-    assert rep["converged"] and rep["accurate"] and rep["checks"]["body_clearance_min_m"] >= -2 * tol
+    assert rep["converged"] and rep["accurate"] and rep["checks"]["body_clearance_min_m"] >= -1e-4
     if min(body) < -p.task.penetration_tolerance:  # a round cut the beam: the parts that did are guarded since
         assert p.task.guarded_parts and set(p.task.guarded_parts) <= {"lf_lowerleg_0", "rf_lowerleg_0"}
         assert "body_clearance" in p.transcription.constraint_structure().names
@@ -116,9 +115,8 @@ def test_a_shank_that_cuts_the_beam_is_lifted_over_it(tmp_path):
 @pytest.mark.slow
 def test_a_bounding_a1_keeps_its_calves_out_of_flat_ground(tmp_path):
     """A1's bound (a user task): its first plan sweeps the hind calves 13 mm into the flat ground; the next round
-    guards the parts that cut it, and the final plan keeps them above it at the knots (within the 0.1 mm tolerance)
-    and, where the refinement split the intervals a thigh dipped in, at every 250 Hz sample within what the
-    refinement allows between the knots (twice that, refinement.interval_ratios)."""
+    guards the parts that cut it, and the final plan keeps them above it at the knots and, where the refinement
+    split the intervals a thigh dipped in, at every 250 Hz sample (within the 0.1 mm tolerance)."""
     from pdircol import rundir
     from pdircol.ocp.task import load_task
     from pdircol.planner import plan
@@ -127,8 +125,7 @@ def test_a_bounding_a1_keeps_its_calves_out_of_flat_ground(tmp_path):
     rep = rundir.read_report(tmp_path / "bound")
     assert rep["refinement"][0]["body_clearance_min_m"] < -0.01
     assert {"RL_calf_0", "RR_calf_0"} <= set(p.task.guarded_parts)
-    tol = p.task.penetration_tolerance
-    assert rep["converged"] and rep["accurate"] and rep["checks"]["body_clearance_min_m"] >= -2 * tol
+    assert rep["converged"] and rep["accurate"] and rep["checks"]["body_clearance_min_m"] >= -1e-4
     kin = BodyKinematics(p.robot, [b for b in body_parts(p.robot) if b.name in p.task.guarded_parts])
     knots = kin.clearance(kin.evaluate(p.trajectory.q, False)[0], FLAT)
     assert knots.min() >= -p.task.penetration_tolerance - 1e-6

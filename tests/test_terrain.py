@@ -283,10 +283,11 @@ def test_start_on_a_ramp_stands_tilted_with_it_and_the_guess_keeps_its_height(al
     np.testing.assert_allclose(normal, terrain.surface_frame(0.1, 0.2)[:, 2], atol=1e-12)  # base z = the normal
     heading = pin.Quaternion(q0[3:7]).toRotationMatrix()[:, 0]
     assert np.degrees(np.arctan2(heading[1], heading[0])) == pytest.approx(30.0, abs=1e-9)
+    # the guess with 0.05 s steps, its flight 0.1 s (ocp.guess.flight_time's arc would rise 0.05 m above the start)
+    _, tr = build(dataclasses.replace(parse_task(doc), guess={"dt": 0.05}))
     S = tr.split(tr.initial_guess())[0]
     lifted = S[:, 2] - terrain.height(S[:, 0], S[:, 1])
-    # no knot raised by the ramp's height again (0.17 here); the flight's ballistic apex is 0.05 m
-    assert np.all(np.abs(lifted - lifted[0]) < 0.1)
+    assert np.all(np.abs(lifted - lifted[0]) < 0.05)  # no knot raised by the ramp's height again (0.17 here)
 
 
 @pytest.mark.parametrize("ramp, message", [

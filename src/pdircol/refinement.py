@@ -43,14 +43,15 @@ REFINE_START_OPTIONS = {"mu_init": 1e-4, "bound_push": 1e-4, "bound_frac": 1e-4,
 
 def interval_ratios(task: Task, traj: Trajectory, errors: IntervalErrors) -> np.ndarray:
     """Per interval, the error over its tolerance (<= 1: accurate): the rollout errors and how deep a foot (on
-    terrain) or a guarded body part cuts into the terrain between the collocation points (tolerance ``2
-    limits.penetration_tolerance``, 0.2 mm)."""
+    terrain; tolerance ``2 limits.penetration_tolerance``, 0.2 mm) or a guarded body part (``penetration_tolerance``,
+    the report's ``body_clearance_min_m`` check; at 0.2 mm A1's bound ended 0.17 mm into the ground at a 250 Hz
+    sample) cuts into the terrain between the collocation points."""
     ratio = errors.ratio(task.accuracy)
     if not task.terrain.flat:
         ratio = np.maximum(ratio, terrain_penetration(traj) / (2 * task.penetration_tolerance))
     if task.guarded_parts:
         parts = parts_named(traj.robot, task.guarded_parts)
-        ratio = np.maximum(ratio, body_penetration(traj, parts) / (2 * task.penetration_tolerance))
+        ratio = np.maximum(ratio, body_penetration(traj, parts) / task.penetration_tolerance)
     return ratio
 
 

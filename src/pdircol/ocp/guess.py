@@ -60,12 +60,9 @@ def flight_time(robot: Robot, terrain: Terrain, s_start: np.ndarray, s_goal: np.
 
 
 def _ground_under_feet(robot: Robot, terrain: Terrain, s: np.ndarray) -> float:
-    """Mean terrain height under the standing feet of a base at ``s`` (x, y, yaw)."""
-    feet = robot.foot_positions(robot.q_stand)[:, :2] - robot.q_stand[:2]
-    c, sn = np.cos(s[5]), np.sin(s[5])
-    px = s[0] + c * feet[:, 0] - sn * feet[:, 1]
-    py = s[1] + sn * feet[:, 0] + c * feet[:, 1]
-    return float(np.mean(terrain.height(px, py)))
+    """Mean terrain height under the feet of the standing joints with the base at ``s``."""
+    feet = robot.foot_positions(to_pinocchio(np.concatenate([s[:6], from_pinocchio(robot.q_stand)[6:]])))
+    return float(np.mean(terrain.height(feet[:, 0], feet[:, 1])))
 
 
 def base_path(layout: Layout, s_start: np.ndarray, s_goal: np.ndarray, kt: np.ndarray) -> np.ndarray:
