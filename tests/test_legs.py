@@ -114,14 +114,21 @@ def test_a_shank_that_cuts_the_beam_is_lifted_over_it(tmp_path):
 
 @pytest.mark.slow
 def test_a_bounding_a1_keeps_its_calves_out_of_flat_ground(tmp_path):
-    """A1's bound (a user task): its first plan sweeps the hind calves 13 mm into the flat ground; the next round
-    guards the parts that cut it, and the final plan keeps them above it at the knots and, where the refinement
-    split the intervals a thigh dipped in, at every 250 Hz sample (within the 0.1 mm tolerance)."""
+    """A1 bounding from a deep crouch (thighs 1.35 rad, calves -2.7 rad, its hind calves near the ground): its first
+    plan sweeps the hind legs 56 mm into the flat ground; the next round guards the parts that cut it, and the final
+    plan keeps them above it at the knots and, where the refinement split the intervals a thigh dipped in, at every
+    250 Hz sample (within the 0.1 mm tolerance). (The user task ``a1_bound``, from A1's own standing pose, was this
+    test's case until its first plan stopped cutting the ground, 3.6 mm clear, with the lift-off's tangential rows.)"""
     from pdircol import rundir
-    from pdircol.ocp.task import load_task
+    from pdircol.ocp.task import parse_task
     from pdircol.planner import plan
 
-    p = plan(load_task(ROOT / "bench" / "user_tasks" / "a1_bound.toml"), out=tmp_path / "bound", progress=False)
+    doc = {"name": "a1_bound_crouched",
+           "robot": {"model": "a1", "feet": ["FL_foot", "FR_foot", "RL_foot", "RR_foot"],
+                     "standing": [0.0, 1.35, -2.7] * 4},
+           "phases": {"contacts": ["1111", "0011", "0000", "1100", "1111"]},
+           "goal": {"x": [0.1, float("inf")], "y": 0.0, "yaw_deg": 0.0}, "limits": {"friction": 0.5}}  # fmt: skip
+    p = plan(parse_task(doc), out=tmp_path / "bound", progress=False)
     rep = rundir.read_report(tmp_path / "bound")
     assert rep["refinement"][0]["body_clearance_min_m"] < -0.01
     assert {"RL_calf_0", "RR_calf_0"} <= set(p.task.guarded_parts)

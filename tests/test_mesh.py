@@ -76,6 +76,10 @@ def test_refine_keeps_old_knots_and_puts_new_ones_on_the_spline(solved):
             assert mesh.dt_hi[new] <= max(growth(ratio[m]) * DT[m], tr.mesh.dt_lo[m]) + 1e-15
         new += n[m]
     assert new == tr2.layout.n_intervals
+    # each phase's swing-height knot is the same knot, renumbered (the flight's middle is another knot now)
+    for p in range(lay.n_phases):
+        np.testing.assert_array_equal(X2[tr2.layout.swing_knot[p]], X[lay.swing_knot[p]])
+    assert tr2.layout.swing_knot[1] != tr2.layout.phase_knots[1][len(tr2.layout.phase_knots[1]) // 2]
     # the carried-over point is (nearly) feasible: only the split intervals' own error is left in the defects
     g = tr2.constraint_values(np.clip(y2, tr2.lb, tr2.ub))
     st = tr2.constraint_structure()

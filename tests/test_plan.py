@@ -69,6 +69,24 @@ def test_jump_is_executable_by_the_constrained_dynamics(jump):
     assert err["linear_velocity_m_s"] <= 0.05
 
 
+def test_a_lifting_foot_leaves_unloaded(jump):
+    """At the last knot before a foot lifts (the jump's take-off: all four) its force is vertical and at most
+    ``limits.liftoff_force`` (section VI.A.1; the ``liftoff_tangential`` rows pin the tangential part)."""
+    res, _ = jump
+    traj = res.trajectory
+    _, _, lam = traj.knot_rates()
+    lifted = 0
+    for k in np.flatnonzero(np.diff(traj.phase) == 1):
+        old, new = (np.asarray(traj.contacts[traj.phase[i]], dtype=bool) for i in (k, k + 1))
+        f = lam[k]  # the old phase's stance feet, in order
+        for j in np.flatnonzero(old & ~new):
+            fj = f[np.flatnonzero(old).tolist().index(j)]
+            assert np.hypot(fj[0], fj[1]) <= 1e-6  # N
+            assert 0.0 < fj[2] <= res.task.liftoff_force + 1e-6
+            lifted += 1
+    assert lifted == 4
+
+
 def test_trajectory_file_follows_the_interface(jump):
     res, out = jump
     z = np.load(out / "trajectory.npz")
@@ -134,27 +152,31 @@ def test_zero_multipliers_only_for_a_start_that_is_a_solution(jump):
 def test_a_zero_cost_solve_stops_at_a_kkt_point_with_zero_multipliers(jump):
     """Without a cost the first iterate that meets every bound and constraint (to constr_viol_tol) is a KKT point with
     zero multipliers: the solve stops there, earlier than IPOPT's own test, at a point as feasible. With a cost, or
-    with ``stop_when_feasible = false``, IPOPT's own test decides."""
+    with ``stop_when_feasible = false``, IPOPT's own test decides. (The comparison is on trot_t1's first round, 13
+    against 15 iterations: on the jump both now stop at the same iterate, 17, since the lift-off's tangential rows
+    took the cone's apex out of its take-off.)"""
+    from pdircol.ocp.task import load_task
     from pdircol.planner import build, solver_options
     from pdircol.solvers.ipopt import solve
 
     res, _ = jump
     assert res.report["termination"] == "feasible" and all(r["termination"] == "feasible" for r in res.rounds)
-    tr = res.transcription
+    trot = load_task(ROOT / "tasks" / "trot_t1.toml")
+    _, tr = build(trot)  # its first round's NLP, solved from the default guess
     y0 = tr.initial_guess()
-    early = solve(tr, y0=y0, options=solver_options(res.task), progress=False)
+    early = solve(tr, y0=y0, options=solver_options(trot), progress=False)
     assert early.termination == "feasible" and early.status == "Solve_Succeeded" and early.converged
     assert early.constraint_violation <= 1e-8
     assert tr.constraint_structure().violation(tr.constraint_values(early.y)) <= 1e-8
     assert np.all(early.y >= tr.lb) and np.all(early.y <= tr.ub)
     assert not any(np.any(v) for v in early.multipliers.values())
-    task = dataclasses.replace(res.task, solver={**res.task.solver, "stop_when_feasible": False})
-    _, tr_full = build(task, res.mesh)
+    task = dataclasses.replace(trot, solver={**trot.solver, "stop_when_feasible": False})
+    _, tr_full = build(task)
     full = solve(tr_full, y0=y0, options=solver_options(task), progress=False)
     assert full.termination == "tolerance" and full.status == "Solve_Succeeded"
     assert full.iterations > early.iterations
     assert full.constraint_violation <= 1e-8
-    _, costly = build(dataclasses.replace(res.task, cost={"torque": 1e-6}), res.mesh)
+    _, costly = build(dataclasses.replace(trot, cost={"torque": 1e-6}))
     assert _Problem(costly, y0, progress=False, feasible_tol=1e-8).feasible_tol is None
 
 

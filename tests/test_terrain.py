@@ -99,7 +99,7 @@ def test_ramps_along_y():
     assert e.value.field == "terrain.ramps[0].along"
     doc = _doc(ramps=[{"x": [-1.5, 2.5], "y": [-1.0, 1.0], "z": [0.0, 0.4], "along": "y"}])
     tr, _ = _fd_check(parse_task(doc), {"friction_knot", "friction_mid", "guard", "penetration", "foothold",
-                                        "impulse_friction"})
+                                        "impulse_friction", "liftoff_tangential"})
     assert all(rg.slope_y == pytest.approx(0.2) for rg in tr.task.footholds.values())
 
 
@@ -183,9 +183,9 @@ def test_the_goal_moves_where_its_final_feet_have_a_surface():
 def test_flat_ground_is_bit_for_bit_what_it_was():
     """The NLP of two shipped flat tasks against values stored before terrain existed (the initial guess's torques
     changed since, on purpose: from a quasi-static balance to the inverse dynamics of the sketched motion; the
-    midpoint joint-velocity limits and the impulses' cones came later, as the last rows: the stored rows are the ones
-    before them). Bit for bit up to the last bits of round-off that numpy's own builds move (2.4.6 moved some guess
-    entries by 4e-15): every value agrees to 1e-12."""
+    midpoint joint-velocity limits, the impulses' cones and the lift-off's tangential forces came later, as the last
+    rows: the stored rows are the ones before them). Bit for bit up to the last bits of round-off that numpy's own
+    builds move (2.4.6 moved some guess entries by 4e-15): every value agrees to 1e-12."""
     ref = np.load(ROOT / "tests" / "data" / "flat_reference.npz")
     same = functools.partial(np.testing.assert_allclose, rtol=1e-12, atol=1e-12)
     for name in ("jump_forward", "trot"):
@@ -202,7 +202,7 @@ def test_flat_ground_is_bit_for_bit_what_it_was():
         y = y0 + 1e-3 * np.random.default_rng(0).standard_normal(len(y0)) * free  # fixed (now the base's is)
         st = tr.constraint_structure()
         m = len(ref[f"{name}_lo"])
-        later = {"joint_velocity_mid", "impulse_friction"}
+        later = {"joint_velocity_mid", "impulse_friction", "liftoff_tangential"}
         assert set(st.names[m:]) == later and not later & set(st.names[:m])
         nnz = int(np.sum(st.rows < m))
         assert np.all(st.rows[:nnz] < m)  # the new rows' nonzeros come last too

@@ -66,7 +66,8 @@ def _fd_check(task, required, constraints=(), costs=(), fd_tol=1e-6):
 
 def test_jacobian_and_gradient_match_finite_differences():
     _fd_check(dataclasses.replace(small_task(), equilibrium=True),
-              {"defect", "impact", "guard", "friction_knot", "friction_mid", "liftoff_force", "stance_speed",
+              {"defect", "impact", "guard", "friction_knot", "friction_mid", "liftoff_force", "liftoff_tangential",
+               "stance_speed",
                "stance_drift", "penetration", "touchdown_speed", "phase_duration", "swing_height", "impulse_bound",
                "q_continuity", "v_continuity", "total_time", "final_equilibrium", "joint_velocity_mid",
                "impulse_friction"})  # fmt: skip

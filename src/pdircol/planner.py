@@ -172,6 +172,8 @@ def start_from(task: Task, robot: Robot, start) -> tuple[Mesh | None, np.ndarray
         z = dict(f.knots)
         if f.mesh_dt is not None:
             z["mesh_dt_lo"], z["mesh_dt_hi"] = f.mesh_dt
+        if f.mesh_swing_knots is not None:
+            z["mesh_swing_knots"] = f.mesh_swing_knots
         files = tuple(z)
     t_old, q_old, v_old, tau_old, ph_old = z["t"], z["q"], z["v"], z["tau"], np.asarray(z["phase"]).astype(int)
     if q_old.shape[1] != robot.nq:
@@ -186,7 +188,11 @@ def start_from(task: Task, robot: Robot, start) -> tuple[Mesh | None, np.ndarray
         else:
             first = Mesh.from_task(dataclasses.replace(task, knots=list(knots)))
             lo, hi = first.dt_lo, first.dt_hi
-        mesh = Mesh(knots, np.minimum(lo, dt), np.maximum(hi, dt))
+        swing = None  # the plan's swing-height knots if it has them and they fit
+        if "mesh_swing_knots" in files and len(z["mesh_swing_knots"]) == n_old:
+            swing = tuple(int(i) for i in z["mesh_swing_knots"])
+            swing = swing if all(0 <= i < k for i, k in zip(swing, knots, strict=True)) else None
+        mesh = Mesh(knots, np.minimum(lo, dt), np.maximum(hi, dt), swing)
         y = np.concatenate([np.concatenate([s_old, v_old, tau_old], axis=1).ravel(), dt])
         # keep the unwrapped yaw continuous (from_pinocchio wraps into (-pi, pi])
         S = y[: len(t_old) * (2 * robot.nv + robot.nu)].reshape(len(t_old), -1)

@@ -36,9 +36,9 @@ from .trajectory import Trajectory
 # iterations for a start 0.38 from feasible). Measured (stop 30, one start each, all accurate either way): the 34
 # shipped and 26 minimal tasks 2534 -> 2274 iterations, 183 -> 150 s (fewer on 11, more on 2: pace 35 -> 36,
 # trot_up_ramp 44 -> 45; trot_up_stairs 226 -> 120, walk_up_stairs 149 -> 114, hop_down_from_box 145 -> 71); the 80
-# user tasks 4397 -> 4192 (fewer on 19, more on 7, at most +7: the leap 686 -> 693).
-REFINE_START_OPTIONS = {"mu_init": 1e-4, "bound_push": 1e-4, "bound_frac": 1e-4, "bound_mult_init_method": "mu-based",
-                        "adaptive_mu_globalization": "never-monotone-mode"}
+# user tasks 4397 -> 4192 (fewer on 19, more on 7, at most +7: the leap 686 -> 693). Since stop 31 every solve runs
+# so (solvers.ipopt.DEFAULT_OPTIONS).
+REFINE_START_OPTIONS = {"mu_init": 1e-4, "bound_push": 1e-4, "bound_frac": 1e-4, "bound_mult_init_method": "mu-based"}
 
 
 def interval_ratios(task: Task, traj: Trajectory, errors: IntervalErrors) -> np.ndarray:

@@ -51,6 +51,7 @@ class PlanFile:
     mesh_dt: tuple[np.ndarray, np.ndarray] | None
     terrain: Terrain = FLAT  # what the plan stands on (files written before it was stored: flat ground)
     save_id: str | None = None  # the save it belongs to (None in files written before it was stored)
+    mesh_swing_knots: np.ndarray | None = None  # Mesh.swing_knots (None in files written before it was stored)
 
     @property
     def directory(self) -> Path:
@@ -127,6 +128,7 @@ def read_plan(run_dir) -> PlanFile:
         tau_limit=z["tau_limit"] if "tau_limit" in z else None,
         knots={k: z[k] for k in KNOTS}, dense={k: z[f"{k}_dense"] for k in DENSE}, mesh_dt=mesh, terrain=terrain,
         save_id=str(z["save_id"]) if "save_id" in z else None,
+        mesh_swing_knots=z["mesh_swing_knots"] if "mesh_swing_knots" in z else None,
     )  # fmt: skip
 
 
@@ -265,6 +267,7 @@ def write_plan(directory, robot, knots: dict, dense: dict, robot_spec: str, mesh
     arrays |= {k: knots[k] for k in KNOTS} | {f"{k}_dense": dense[k] for k in DENSE}
     if mesh is not None:
         arrays |= {"mesh_dt_lo": mesh.dt_lo, "mesh_dt_hi": mesh.dt_hi}
+        arrays["mesh_swing_knots"] = np.array([mesh.swing_knot(p) for p in range(len(mesh.knots))], dtype=int)
     arrays["terrain"] = np.array(json.dumps(terrain.as_dict()))  # the keys of the task file's [terrain]
     if save_id is not None:
         arrays["save_id"] = np.array(save_id)

@@ -41,7 +41,7 @@ import numpy as np
 import pinocchio as pin
 
 from ..model.dynamics import impulse_derivatives
-from ..model.projected import constraint_jacobian
+from ..model.projected import constraint_jacobian, symmetric_from_upper
 from ..model.robot import Robot
 from .controller import CONTROL_RATE_HZ, Gains, PlanReference, WholeBodyController
 
@@ -129,8 +129,7 @@ class LinearizedPlan:
             Lx, Lu = np.hstack([der[3], der[4]]), der[5][:, 6:].copy()
         else:
             pin.computeABADerivatives(r.model, cs.data, q, v, tau_full)
-            minv = cs.data.Minv  # upper triangle only
-            dq, dv, dtau = cs.data.ddq_dq, cs.data.ddq_dv, (np.triu(minv) + np.triu(minv, 1).T)[:, 6:]
+            dq, dv, dtau = cs.data.ddq_dq, cs.data.ddq_dv, symmetric_from_upper(cs.data.Minv)[:, 6:]
             Lx, Lu = np.zeros((0, nx)), np.zeros((0, r.nu))
         A = np.zeros((nx, nx))
         A[:nv, nv:] = np.eye(nv)

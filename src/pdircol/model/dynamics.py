@@ -21,6 +21,7 @@ import numpy as np
 import pinocchio as pin
 
 from .coordinates import base_rates, to_pinocchio_batch
+from .projected import symmetric_from_upper
 from .robot import Robot
 
 
@@ -123,8 +124,7 @@ class PhaseDynamics:
             data = cs.data
             pin.computeABADerivatives(r.model, data, q, v, tau)
             Fi[:, :nv], Fi[:, nv:nx] = data.ddq_dq, data.ddq_dv
-            minv = data.Minv  # upper triangle only
-            Fi[:, nx:] = (np.triu(minv) + np.triu(minv, 1).T)[:, 6:]
+            Fi[:, nx:] = symmetric_from_upper(data.Minv)[:, 6:]
 
 
 class ImpactMap:

@@ -14,6 +14,7 @@ flight_duration     [2 sqrt(2 0.03 h / g), inf]    0.12 s      a real flight: th
 swing_height        0.08 h                         0.046 m     swing feet are lifted at mid-swing (no scuffing)
 touchdown_speed     0.15 sqrt(g h)                 0.36 m/s    landing feet arrive nearly vertically (no sliding)
 liftoff_force       1e-4 m g (>= 2 eps / mu)       0.085 N     a foot is unloaded before it lifts (paper VI.A.1)
+                                                               (and its tangential force is 0 there)
 nodes               stance 4, swing 5, flight 7    (intervals) a start only: mesh refinement adds what accuracy needs
 =================== ============================== =========== =========================================================
 

@@ -17,6 +17,7 @@ MEANING = {
     "guard_approach": ("a landing foot comes down", "m/s"),
     "touchdown_speed": ("a landing foot's tangential speed is within its bound", "m/s"),
     "liftoff_force": ("a lifting foot is unloaded", "N"),
+    "liftoff_tangential": ("a lifting foot's force has no tangential part", "N"),
     "friction_knot": ("a contact force is in its friction cone at a knot", "N"),
     "friction_mid": ("a contact force is in its friction cone at a midpoint", "N"),
     "penetration": ("a foot is not below the terrain", "m"),

@@ -37,11 +37,20 @@ PIECE_STEP_SLACK = 1.25
 
 @dataclass(frozen=True)
 class Mesh:
-    """Knots per phase (both ends; a boundary knot belongs to both phases) and per-interval time-step bounds."""
+    """Knots per phase (both ends; a boundary knot belongs to both phases), per-interval time-step bounds, and per
+    phase the knot at which its swing feet are held at ``limits.swing_height``."""
 
     knots: tuple[int, ...]
     dt_lo: np.ndarray  # (n_intervals,)
     dt_hi: np.ndarray
+    # per phase, the index among its knots of its swing-height knot; None: each phase's middle knot. Refinement
+    # carries the knot over (:func:`refine`): the middle of an unevenly split phase is another knot, where the
+    # carried-over plan's swing foot may be lower (jump_forward's flight split 4 / 1 x 5 / 3: 19 mm under the bound).
+    swing_knots: tuple[int, ...] | None = None
+
+    def swing_knot(self, p: int) -> int:
+        """The index among phase ``p``'s knots of the knot where its swing feet are held at swing height."""
+        return self.swing_knots[p] if self.swing_knots is not None else self.knots[p] // 2
 
     @property
     def n_intervals(self) -> int:
@@ -103,8 +112,9 @@ def refine(mesh: Mesh, lay, y: np.ndarray, F: np.ndarray, ratio: np.ndarray, uni
     n = pieces(ratio, lay.phase_intervals, uniform_dt)
     S, V, U, DT = lay.split(y)
     X = np.concatenate([S, V], axis=1)
-    W, dts, lo, hi, knots = [], [], [], [], []
+    W, dts, lo, hi, knots, swing = [], [], [], [], [], []
     for p, ks in enumerate(lay.phase_knots):
+        swing.append(int(n[lay.phase_intervals[p][: mesh.swing_knot(p)]].sum()))  # the same knot, renumbered
         W.append(np.concatenate([X[ks[0]], U[ks[0]]]))
         for m in lay.phase_intervals[p]:
             kl, h, c = lay.interval_left[m], DT[m], n[m]
@@ -121,6 +131,6 @@ def refine(mesh: Mesh, lay, y: np.ndarray, F: np.ndarray, ratio: np.ndarray, uni
                 lo += [a] * c
                 hi += [max(PIECE_STEP_SLACK * h / c, a)] * c
         knots.append(int(n[lay.phase_intervals[p]].sum()) + 1)
-    new = Mesh(tuple(knots), np.array(lo), np.array(hi))
+    new = Mesh(tuple(knots), np.array(lo), np.array(hi), tuple(swing))
     y_new = np.concatenate([np.asarray(W).ravel(), dts])
     return new, y_new

@@ -164,7 +164,7 @@ def check_friction_reach(task: Task, robot: Robot) -> None:
     c_stand = float(np.linalg.norm(pin.centerOfMass(m, d, robot.q_stand) - robot.q_stand[:3]))
     top = task.terrain.top_max
     rise = max(top + robot.reach + c_stand - c0[2], 0.0)  # the CoM ends at most this much higher
-    layout = Layout(task.contacts, mesh.knots, robot.nv, robot.nu)
+    layout = Layout(task.contacts, mesh.knots, robot.nv, robot.nu, mesh.swing_knots)
     impacts = sum(sum(b.new) for b in layout.boundaries if b.landing)
     carried = mu * (robot.gravity * T**2 / 2 + rise) + impacts * IMPULSE_EPS * T / robot.mass
     offsets = float(np.hypot(*(c0[:2] - q0[:2]))) + c_stand

@@ -37,6 +37,7 @@ class Order(IntEnum):
     STATE_LIMIT = 13
     IMPULSE_CONE = 14
     BODY_CLEARANCE = 15
+    LIFTOFF_TANGENTIAL = 16  # after the rows that came before it (as the impulse cones), see LiftoffForce
     USER = 20
 
 

@@ -49,7 +49,7 @@ class Transcription:
         if len(self.mesh.knots) != task.n_phases:
             raise ValueError(f"mesh has {len(self.mesh.knots)} phases, the task {task.n_phases}")
         self.user_constraints, self.user_costs = list(constraints), list(costs)
-        self.layout = lay = Layout(task.contacts, self.mesh.knots, robot.nv, robot.nu)
+        self.layout = lay = Layout(task.contacts, self.mesh.knots, robot.nv, robot.nu, self.mesh.swing_knots)
         self.n = lay.n
         self.bounds = Bounds(lay, task, robot, self.mesh.dt_lo, self.mesh.dt_hi, start_pose(task, robot))
         self.lb, self.ub = self.bounds.lo, self.bounds.hi

@@ -52,6 +52,13 @@ DEFAULT_OPTIONS = {
     # hyq_jump_back 37 -> 84, trot_t3 26 -> 54, a1_trot 29 -> 50.
     "limited_memory_init_val_min": 10.0,
     "mu_strategy": "adaptive",
+    # The adaptive barrier never falls back to its monotone mode. There mu stays fixed until the barrier problem is
+    # solved, and a zero-cost task's barrier problem is only the centering of a feasible point, which the feasible
+    # stop does not need: go1_stairs (a user task) held mu at 10^-4.1 for 130 iterations of full steps, its violation
+    # between 1e-3 and 1 (158 iterations; now 26). Stop 30 made it so in refinement rounds only; measured (stop 31,
+    # one start each, all accurate either way, with the lift-off's tangential rows in both): the 34 shipped and 26
+    # minimal tasks 1534 -> 1335 iterations, the 80 user tasks 3801 -> 3617 (see the README).
+    "adaptive_mu_globalization": "never-monotone-mode",
     # The adaptive barrier rose to mu ~ 6 on far-from-feasible starts (the objective is zero) while the duals grew to
     # 1e9 and the steps shrank to 1e-4 for hundreds of iterations (jump_forward_05: 359). Capped at 1, measured over
     # the 24 shipped and 26 minimal tasks (all accurate either way): mean iterations 107.5 -> 99.1 and 67.3 -> 50.2,

@@ -191,8 +191,17 @@ class TouchdownSpeed(ConstraintSet):
 
 
 class LiftoffForce(ConstraintSet):
-    """A lifting foot's vertical contact force at the last knot before lift-off is at most
-    ``limits.liftoff_force`` (section VI.A.1: the foot unloads before it leaves)."""
+    """A lifting foot unloads before it leaves (section VI.A.1): at the last knot before lift-off its vertical contact
+    force is at most ``limits.liftoff_force`` (rows ``liftoff_force``) and the two components of its force tangential
+    to its surface are zero (rows ``liftoff_tangential``; on level ground ``fx = fy = 0``).
+
+    The tangential rows take next to nothing from a plan: under ``liftoff_force`` (0.085 N on HyQ) the cone already
+    held that force below ``mu`` times it (0.034 N). What they remove is the smoothed cone's apex at that knot: its row
+    ``sqrt(ft^2 + eps^2) - mu fn`` bends with curvature ``1 / eps`` (eps = 1 mN) in the tangential force there, so its
+    linearization fails for any step that changes ``ft`` by more than a millinewton. With ``ft`` pinned by rows
+    linear in the forces the cone row is constant along the rows' null space. Measured over the 34 shipped and 26
+    minimal tasks (one start each, all accurate either way): 2274 -> 1534 iterations, fewer on 53, more on 7 (README).
+    """
 
     name = "liftoff_force"
 
@@ -200,11 +209,24 @@ class LiftoffForce(ConstraintSet):
         if not math.isfinite(task.liftoff_force):
             return []
         km, _ = _switch_knots(layout)
-        lift = []  # (boundary = its old phase, foot, row of the foot's vertical force in lambda)
+        lift = []  # (boundary = its old phase, foot, index of the foot among the old phase's stance feet)
         for bi, b in enumerate(layout.boundaries):
             stance = [j for j in range(layout.nfeet) if b.old[j]]
-            lift += [(bi, j, 3 * stance.index(j) + 2) for j in b.lifting]
+            lift += [(bi, j, stance.index(j)) for j in b.lifting]
+        if not lift:
+            return []
+        cols = layout.w_cols[km[[bi for bi, _, _ in lift]]]
+        frames = surface_frames(layout, task)  # per phase: the stance feet's transposed surface frames, or None
+        # per lifting foot: its force's rows in lambda, and the (2, 3) map from them to its tangential components
+        forces = [slice(3 * i, 3 * i + 3) for _, _, i in lift]
+        tangent = np.array([np.eye(3)[:2] if frames[bi] is None else frames[bi][i][:2] for bi, _, i in lift])
+
+        def tangential(lam):  # lam[n]: the old phase's forces (or their derivatives) at its last knot
+            return np.array([tangent[n] @ lam[n][forces[n]] for n in range(len(lift))])
+
         return [Group("liftoff_force", [_key(bi, BoundaryItem.LIFTOFF, j) for bi, j, _ in lift], 1, -np.inf,
-                      task.liftoff_force, lambda ev: np.array([[ev.lamK[bi][-1, row]] for bi, _, row in lift]),
-                      [(layout.w_cols[km[[bi for bi, _, _ in lift]]],
-                        lambda ev: np.array([ev.LK[bi][-1, row][None] for bi, _, row in lift]))])]  # fmt: skip
+                      task.liftoff_force, lambda ev: np.array([[ev.lamK[bi][-1, 3 * i + 2]] for bi, _, i in lift]),
+                      [(cols, lambda ev: np.array([ev.LK[bi][-1, 3 * i + 2][None] for bi, _, i in lift]))]),
+                Group("liftoff_tangential", [(Order.LIFTOFF_TANGENTIAL, bi, j) for bi, j, _ in lift], 2,
+                      0.0, 0.0, lambda ev: tangential([ev.lamK[bi][-1] for bi, _, _ in lift]),
+                      [(cols, lambda ev: tangential([ev.LK[bi][-1] for bi, _, _ in lift]))])]  # fmt: skip

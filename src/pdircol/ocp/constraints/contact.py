@@ -272,15 +272,15 @@ class StanceSpeed(ConstraintSet):
 
 class SwingHeight(ConstraintSet):
     """Swing feet are at least ``limits.swing_height`` above the ground at the middle knot of each phase they
-    swing in."""
+    swing in (``layout.swing_knot``: on a refined mesh the first mesh's middle knot, carried over)."""
 
     name = "swing_height"
 
     def groups(self, layout, task, robot):
         if task.swing_height <= 0:
             return []
-        swing = [(p, ks[len(ks) // 2], j) for p, ks in enumerate(layout.phase_knots) for j in range(layout.nfeet)
-                 if not layout.contacts[p][j] and ks[len(ks) // 2] > 0]  # fmt: skip
+        swing = [(p, k, j) for p, k in enumerate(layout.swing_knot) for j in range(layout.nfeet)
+                 if not layout.contacts[p][j] and k > 0]  # fmt: skip
         wp, wk, wj = int_columns(swing, 3)
         lo = task.swing_height
         if task.footholds is not None:  # above the higher of the surfaces it leaves and lands on
