@@ -330,7 +330,8 @@ def solve(tr: Transcription, y0: np.ndarray | None = None, options: dict | None 
     start = {}
     if multipliers is not None and len(multipliers["g"]) == cb.m and len(multipliers["x_L"]) == tr.n:
         for k, v in WARM_START_MULTIPLIER_OPTIONS.items():
-            nlp.add_option(k, v)
+            if k not in (options or {}):  # the caller's own warm-start options win
+                nlp.add_option(k, v)
         start = {"lagrange": multipliers["g"], "zl": multipliers["x_L"], "zu": multipliers["x_U"]}
     with interrupts:
         z, info = nlp.solve(y0 / cb.scale, **start)
