@@ -156,10 +156,15 @@ class SolveResult:
 
 
 # Starting from a previous solution and its multipliers: keep the point and the multipliers where they are (IPOPT's
-# warm-start pushes of 1e-3 would move both away from the bounds they are at).
+# warm-start pushes of 1e-3 would move both away from the bounds they are at), but start the inequality rows' slacks
+# 1e-4 inside their bounds: at 1e-9 the fraction to the boundary cut IPOPT's first step to 1e-9 and sent it to its
+# restoration phase (jump_forward's goal +2 cm: 7 of its 9 iterations). Measured (stop 31) on the 14 flat shipped
+# tasks with an x goal, moved by 1 and 2 cm, re-planned from their plans: 330 iterations in all with 1e-9 (at most
+# 27, 11 of 28 in <= 10), 187 with 1e-5, 185 with 1e-4 (at most 13, 22 of 28 in <= 10), 235 with 1e-3; the same goal
+# still takes 0 on every one.
 WARM_START_MULTIPLIER_OPTIONS = {
     "warm_start_init_point": "yes", "warm_start_bound_push": 1e-9, "warm_start_bound_frac": 1e-9,
-    "warm_start_slack_bound_push": 1e-9, "warm_start_slack_bound_frac": 1e-9, "warm_start_mult_bound_push": 1e-9,
+    "warm_start_slack_bound_push": 1e-4, "warm_start_slack_bound_frac": 1e-4, "warm_start_mult_bound_push": 1e-9,
 }  # fmt: skip
 
 
