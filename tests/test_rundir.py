@@ -21,7 +21,7 @@ def test_plan_file_round_trip(jump_plan):
     np.testing.assert_array_equal(f.knots["q"], traj.q)
     np.testing.assert_array_equal(f.dense["tau"], plan.dense["tau"])
     np.testing.assert_array_equal(f.mesh_dt[0], plan.mesh.dt_lo)
-    assert f.mesh_swing_knots.tolist() == [plan.mesh.swing_knot(p) for p in range(len(plan.mesh.knots))]
+    assert tuple(f.mesh_swing_knots.tolist()) == plan.mesh.swing_knots
     assert f.feet == list(plan.robot.feet) and f.robot == plan.task.robot
     np.testing.assert_array_equal(f.load_robot().tau_limit, plan.robot.tau_limit)
     assert not [p.name for p in out.iterdir() if p.name.endswith(".tmp")]  # renamed into place

@@ -267,7 +267,7 @@ def write_plan(directory, robot, knots: dict, dense: dict, robot_spec: str, mesh
     arrays |= {k: knots[k] for k in KNOTS} | {f"{k}_dense": dense[k] for k in DENSE}
     if mesh is not None:
         arrays |= {"mesh_dt_lo": mesh.dt_lo, "mesh_dt_hi": mesh.dt_hi}
-        arrays["mesh_swing_knots"] = np.array([mesh.swing_knot(p) for p in range(len(mesh.knots))], dtype=int)
+        arrays["mesh_swing_knots"] = np.array(mesh.swing_knots, dtype=int)
     arrays["terrain"] = np.array(json.dumps(terrain.as_dict()))  # the keys of the task file's [terrain]
     if save_id is not None:
         arrays["save_id"] = np.array(save_id)

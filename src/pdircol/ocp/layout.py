@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .mesh import middle_knots
+
 
 @dataclass(frozen=True)
 class Boundary:
@@ -36,8 +38,8 @@ class Layout:
     """Knots, intervals and phase switches of a contact sequence on a mesh, and the indices of their variables."""
 
     def __init__(self, contacts, knots_per_phase, nv: int, nu: int, swing_knots=None):
-        """``swing_knots``: per phase, the index among its knots of its swing-height knot (None: the middle ones;
-        :attr:`pdircol.ocp.mesh.Mesh.swing_knots`)."""
+        """``swing_knots``: per phase, the index among its knots of its swing-height knot
+        (:attr:`pdircol.ocp.mesh.Mesh.swing_knots`; None: :func:`pdircol.ocp.mesh.middle_knots`)."""
         self.contacts = [tuple(bool(b) for b in m) for m in contacts]
         self.nfeet = len(self.contacts[0])
         self.nv, self.nu, self.nx, self.nw = nv, nu, 2 * nv, 2 * nv + nu
@@ -49,7 +51,7 @@ class Layout:
             phase_of_knot += [p] * n
         self.knot_phase = np.array(phase_of_knot, dtype=int)
         if swing_knots is None:
-            swing_knots = [len(ks) // 2 for ks in self.phase_knots]
+            swing_knots = middle_knots(knots_per_phase)
         self.swing_knot = [int(ks[i]) for ks, i in zip(self.phase_knots, swing_knots, strict=True)]  # knot indices
         self.n_knots = len(self.knot_phase)
         intervals = [(k, p) for p, ks in enumerate(self.phase_knots) for k in ks[:-1]]

@@ -43,14 +43,14 @@ class Mesh:
     knots: tuple[int, ...]
     dt_lo: np.ndarray  # (n_intervals,)
     dt_hi: np.ndarray
-    # per phase, the index among its knots of its swing-height knot; None: each phase's middle knot. Refinement
+    # per phase, the index among its knots of its swing-height knot (not given: :func:`middle_knots`). Refinement
     # carries the knot over (:func:`refine`): the middle of an unevenly split phase is another knot, where the
     # carried-over plan's swing foot may be lower (jump_forward's flight split 4 / 1 x 5 / 3: 19 mm under the bound).
     swing_knots: tuple[int, ...] | None = None
 
-    def swing_knot(self, p: int) -> int:
-        """The index among phase ``p``'s knots of the knot where its swing feet are held at swing height."""
-        return self.swing_knots[p] if self.swing_knots is not None else self.knots[p] // 2
+    def __post_init__(self):
+        if self.swing_knots is None:
+            object.__setattr__(self, "swing_knots", middle_knots(self.knots))
 
     @property
     def n_intervals(self) -> int:
@@ -78,6 +78,11 @@ class Mesh:
                 lo.append(a)
                 hi.append(b)
         return cls(knots, np.array(lo, dtype=float), np.array(hi, dtype=float))
+
+
+def middle_knots(knots) -> tuple[int, ...]:
+    """Per phase of ``knots`` knots, the index of its middle knot: the first mesh's swing-height knots."""
+    return tuple(int(k) // 2 for k in knots)
 
 
 def pieces(ratio: np.ndarray, phase_intervals, uniform: bool) -> np.ndarray:
@@ -114,7 +119,7 @@ def refine(mesh: Mesh, lay, y: np.ndarray, F: np.ndarray, ratio: np.ndarray, uni
     X = np.concatenate([S, V], axis=1)
     W, dts, lo, hi, knots, swing = [], [], [], [], [], []
     for p, ks in enumerate(lay.phase_knots):
-        swing.append(int(n[lay.phase_intervals[p][: mesh.swing_knot(p)]].sum()))  # the same knot, renumbered
+        swing.append(int(n[lay.phase_intervals[p][: mesh.swing_knots[p]]].sum()))  # the same knot, renumbered
         W.append(np.concatenate([X[ks[0]], U[ks[0]]]))
         for m in lay.phase_intervals[p]:
             kl, h, c = lay.interval_left[m], DT[m], n[m]
