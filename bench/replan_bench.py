@@ -1,5 +1,6 @@
 """Re-planning from a previous plan (the model-predictive case): the goal moved by 1, 2 and 5 cm, or the start moved
-by as much, solved cold, warm from the previous solution vector, and warm from it and IPOPT's multipliers.
+by as much, solved cold, warm from the previous plan in memory (its mesh, solution vector and IPOPT's multipliers),
+and warm from its trajectory.npz (the CLI's ``--warm-start``).
 
 python bench/replan_bench.py                        # jump_forward and trot, table on stdout
 python bench/replan_bench.py --json bench/replan_bench.json
@@ -30,24 +31,27 @@ def _moved(task, what: str, d: float):
 
 
 def run(name: str) -> list[dict]:
+    import tempfile
+
     task = pdircol.load_task(ROOT / "tasks" / f"{name}.toml")
-    base = pdircol.plan(task, progress=False)
-    vector_only = dataclasses.replace(base, solve=dataclasses.replace(base.solve, multipliers=None))
     rows = []
-    for what in ("goal", "start"):
-        for d in SHIFTS:
-            t = _moved(task, what, d)
-            row = {"task": name, "moved": what, "by_m": d}
-            for label, start in (("cold", None), ("warm", vector_only), ("warm+multipliers", base)):
-                row[label] = _record(pdircol.plan(t, warm_start=start, progress=False))
-            rows.append(row)
-            print(_line(row), flush=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        base = pdircol.plan(task, out=Path(tmp) / "plan", progress=False)
+        for what in ("goal", "start"):
+            for d in SHIFTS:
+                t = _moved(task, what, d)
+                row = {"task": name, "moved": what, "by_m": d}
+                for label, start in (("cold", None), ("from_memory", base),
+                                     ("from_files", Path(tmp) / "plan" / "trajectory.npz")):  # fmt: skip
+                    row[label] = _record(pdircol.plan(t, warm_start=start, progress=False))
+                rows.append(row)
+                print(_line(row), flush=True)
     return rows
 
 
 def _record(p) -> dict:
     return {"status": p.status, "iterations": p.report["iterations"], "solve_s": p.report["solve_time_s"],
-            "rounds": len(p.rounds)}
+            "rounds": len(p.rounds), "split_first": p.rounds[0]["split"]}
 
 
 def _cell(c: dict) -> str:
@@ -56,8 +60,8 @@ def _cell(c: dict) -> str:
 
 
 def _line(r: dict) -> str:
-    return (f"| {r['task']} | {r['moved']} +{100 * r['by_m']:.0f} cm | {_cell(r['cold'])} | {_cell(r['warm'])} | "
-            f"{_cell(r['warm+multipliers'])} |")  # fmt: skip
+    return (f"| {r['task']} | {r['moved']} +{100 * r['by_m']:.0f} cm | {_cell(r['cold'])} | {_cell(r['from_memory'])} "
+            f"| {_cell(r['from_files'])} |")  # fmt: skip
 
 
 def same_goal(name: str) -> dict:
@@ -87,7 +91,7 @@ def main():
         print("|---|---|---|---|")
         rows = [same_goal(name) for name in names]
     else:
-        print("| task | moved | cold | warm (solution vector) | warm (vector + IPOPT multipliers) |")
+        print("| task | moved | cold | warm from the plan in memory | warm from its trajectory.npz |")
         print("|---|---|---|---|---|")
         rows = [r for name in (args.tasks or ["jump_forward", "trot"]) for r in run(name)]
     if args.json:

@@ -134,19 +134,69 @@ def test_warm_start_from_own_solution_is_fast(jump, tmp_path):
     np.testing.assert_allclose(again.trajectory.q, res.trajectory.q, atol=1e-12)
 
 
-def test_zero_multipliers_only_for_a_start_that_is_a_solution(jump):
-    from pdircol.planner import build, multipliers_of_a_solution
+def test_zero_multipliers_for_a_warm_start_of_a_zero_cost_task(jump):
+    """A zero-cost task's multipliers are zero at each of its solutions: a warm start on the previous plan's phases
+    gets zeros of the NLP's sizes, whether it solves the task (the same goal) or a task near it (the goal moved, which
+    until stop 32 got none and took 24 iterations from the file against 12 from memory); with a cost, none."""
+    from pdircol.planner import build, zero_cost_multipliers
+    from pdircol.solvers.ipopt import feasible_point
 
     res, _ = jump
     tr = res.transcription
-    m = multipliers_of_a_solution(tr, res.solve.y, 1e-8)
+    m = zero_cost_multipliers(tr)
     assert m is not None and not any(np.any(v) for v in m.values())
-    assert len(m["g"]) == tr.constraint_structure().m and len(m["x_L"]) == tr.n
+    assert len(m["g"]) == tr.constraint_structure().m and len(m["x_L"]) == tr.n and len(m["x_U"]) == tr.n
+    assert feasible_point(tr, res.solve.y, 1e-8) is not None
     goal = {**res.task.goal, "x": (res.trajectory.q[-1, 0] + 0.01, np.inf)}  # the goal moved past the plan
     _, moved = build(dataclasses.replace(res.task, goal=goal), res.mesh)
-    assert multipliers_of_a_solution(moved, res.solve.y, 1e-8) is None
+    assert feasible_point(moved, res.solve.y, 1e-8) is None  # a re-plan: the start does not solve it
+    m = zero_cost_multipliers(moved)
+    assert m is not None and not any(np.any(v) for v in m.values())
     _, costly = build(dataclasses.replace(res.task, cost={"torque": 1e-6}), res.mesh)
-    assert multipliers_of_a_solution(costly, res.solve.y, 1e-8) is None
+    assert zero_cost_multipliers(costly) is None
+
+
+def test_a_replan_starts_from_its_file_as_from_memory(jump, tmp_path):
+    """The goal moved by 2 cm, re-planned from the plan in memory and from its trajectory.npz: the same start (the
+    same mesh, knots and zero multipliers), hence the same iterations and the same plan; both solve the new task
+    accurately."""
+    res, out = jump
+    goal = {**res.task.goal, "x": (res.task.goal["x"][0] + 0.02, np.inf)}
+    moved = dataclasses.replace(res.task, goal=goal)
+    memory = plan(moved, warm_start=res, progress=False)
+    files = plan(moved, warm_start=str(out / "trajectory.npz"), progress=False)
+    assert memory.ok and files.ok
+    assert memory.report["iterations"] == files.report["iterations"]
+    assert [r["knots"] for r in memory.rounds] == [r["knots"] for r in files.rounds]
+    np.testing.assert_allclose(files.trajectory.q, memory.trajectory.q, atol=1e-6)
+    assert memory.trajectory.q[-1, 0] >= 0.22 - 1e-6
+
+
+def test_a_replan_first_splits_the_intervals_near_the_tolerance(jump):
+    """A re-plan whose start does not solve its task first splits the intervals whose error at the start is above
+    ``REPLAN_SPLIT_MARGIN`` of the tolerance (the plan moves and they would end past it); the same goal splits
+    nothing and takes 0 iterations."""
+    from pdircol.refinement import REPLAN_SPLIT_MARGIN, interval_ratios, split_near_tolerance
+
+    res, _ = jump
+    ratio = interval_ratios(res.task, res.trajectory, res.errors)
+    assert ratio.max() <= 1.0
+    tr, y, n = split_near_tolerance(res.transcription, res.solve.y, margin=1.0)  # accurate: nothing to split
+    assert n == 0 and tr is res.transcription and y is res.solve.y
+    tr, y, n = split_near_tolerance(res.transcription, res.solve.y)
+    near = int(np.sum(ratio > REPLAN_SPLIT_MARGIN))
+    assert near >= 1 and n == near and tr.layout.n_intervals == res.transcription.layout.n_intervals + near
+    assert len(y) == tr.n
+    # the old knots are kept: every knot of the plan is a knot of the split start
+    S_old, S_new = res.transcription.split(res.solve.y)[0], tr.split(y)[0]
+    assert all(np.min(np.abs(S_new - s).max(axis=1)) == 0.0 for s in S_old)
+    goal = {**res.task.goal, "x": (res.task.goal["x"][0] + 0.02, np.inf)}
+    moved = plan(dataclasses.replace(res.task, goal=goal), warm_start=res, progress=False)
+    assert moved.ok and moved.rounds[0]["split"] == near
+    assert moved.rounds[0]["knots"] == res.mesh.n_instants + near
+    same = plan(res.task, warm_start=res, progress=False)
+    assert same.ok and same.rounds[0]["split"] == 0 and same.solve.iterations == 0
+    assert same.rounds[0]["knots"] == res.mesh.n_instants
 
 
 def test_a_zero_cost_solve_stops_at_a_kkt_point_with_zero_multipliers(jump):

@@ -31,7 +31,7 @@ from .ocp.footholds import footholds_from_report, footholds_report, relinearized
 from .ocp.mesh import Mesh
 from .ocp.task import Task
 from .ocp.transcription import Transcription
-from .refinement import interval_ratios, solve_accurately
+from .refinement import interval_ratios, solve_accurately, split_near_tolerance
 from .rundir import (
     REPORT,
     clear_derived,
@@ -46,7 +46,7 @@ from .rundir import (
     read_report,
     write_json,
 )
-from .solvers.ipopt import DEFAULT_OPTIONS, SolveResult, kkt_point_of_zero_cost
+from .solvers.ipopt import DEFAULT_OPTIONS, SolveResult, feasible_point
 from .trajectory import Trajectory
 
 # Start near the solution: a small barrier parameter, the start kept (almost) where it is, and bound multipliers
@@ -293,14 +293,18 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
             print(f"pdircol: note: {line}", file=sys.stderr)
     opts = solver_options(task, options)
     first = WARM_START_OPTIONS | opts if start is not None else opts
+    presplit, tol = 0, float(opts.get("constr_viol_tol", DEFAULT_OPTIONS["constr_viol_tol"]))
+    if mesh is not None and feasible_point(tr, y0, tol) is None:  # a re-plan (goal, start or limits moved)
+        tr, y0, presplit = split_near_tolerance(tr, y0)
     # a Plan of the same problem size on the same mesh: its IPOPT multipliers too (the re-plan case)
-    same = isinstance(start, Plan) and mesh is start.mesh and start.solve.n_constraints == tr.constraint_structure().m
+    m = tr.constraint_structure().m
+    same = isinstance(start, Plan) and tr.mesh is start.mesh and start.solve.n_constraints == m
     mult = start.solve.multipliers if same else None
-    if mult is None and y0 is not None:
-        mult = multipliers_of_a_solution(tr, y0, float(opts.get("constr_viol_tol", DEFAULT_OPTIONS["constr_viol_tol"])))
+    if mult is None and mesh is not None:
+        mult = zero_cost_multipliers(tr)
     limit = max_time if max_time is not None else float(task.solver.get("max_time", DEFAULT_MAX_TIME_S))
     tr, res, errors, rounds = solve_accurately(task, robot, tr, y0, opts, first, progress, build_start=t0,
-                                               multipliers=mult, deadline=t0 + limit)  # fmt: skip
+                                               multipliers=mult, deadline=t0 + limit, presplit=presplit)  # fmt: skip
     task = tr.task  # the last round's: footholds re-taken on uneven ground, legs guarded (pdircol.refinement)
     traj = Trajectory.from_solution(tr, res.y)
     dense = traj.sample()
@@ -341,13 +345,18 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
     return result
 
 
-def multipliers_of_a_solution(tr: Transcription, y0: np.ndarray, tol: float) -> dict | None:
-    """Zero multipliers for a start that already meets every bound and constraint of ``tr`` within ``tol``, when the
-    task has no cost: such a start is a KKT point with zero multipliers. (IPOPT's own at a plan of a zero-cost task
-    are of the order of its last barrier, largest 1.4e-6 on jump_forward; started without them, at ``mu / slack``,
-    the bound multipliers left anymal_jump re-solved from its own trajectory.npz 4e-4 dual infeasible, and IPOPT
-    took 18 iterations to Solved_To_Acceptable_Level.) None otherwise."""
-    if kkt_point_of_zero_cost(tr, y0, tol) is None:
+def zero_cost_multipliers(tr: Transcription) -> dict | None:
+    """Zero multipliers for a warm start on the previous plan's phases (from its file, or in memory on another mesh)
+    when the task has no cost; None with a cost. A zero-cost problem's multipliers are zero at each of its solutions
+    (:func:`pdircol.solvers.ipopt.kkt_point_of_zero_cost`), and such a start is a solution of this task or of one
+    near it (goal, start or limits moved): what a plan in memory carries after its feasible stop.
+
+    Measured: IPOPT's own multipliers at a plan of a zero-cost task are of the order of its last barrier (largest
+    1.4e-6 on jump_forward); started without any, at ``mu / slack``, the bound multipliers left anymal_jump re-solved
+    from its own trajectory.npz 4e-4 dual infeasible, and IPOPT took 18 iterations to Solved_To_Acceptable_Level.
+    Until stop 32 only a start that met every constraint got them: jump_forward re-planned from its trajectory.npz
+    to a goal moved by 1 / 2 / 5 cm took 23 / 24 / 25 iterations, against 9 / 12 / 13 from the plan in memory."""
+    if tr.cost_terms:
         return None
     return {"g": np.zeros(tr.constraint_structure().m), "x_L": np.zeros(tr.n), "x_U": np.zeros(tr.n)}
 

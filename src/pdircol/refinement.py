@@ -41,6 +41,32 @@ from .trajectory import Trajectory
 REFINE_START_OPTIONS = {"mu_init": 1e-4, "bound_push": 1e-4, "bound_frac": 1e-4, "bound_mult_init_method": "mu-based"}
 
 
+# A re-plan (a warm start on the previous plan's phases that does not solve the new task: its goal, start or limits
+# moved) first splits the intervals whose error in the warm start is above this fraction of the tolerance. The new
+# plan moves them, and those that end past the tolerance would cost a refinement round: jump_forward's goal moved by
+# 2 cm was solved in 9 iterations on the old mesh, then an interval that had been at 0.94 of the tolerance ended at
+# 1.32, and a second round (3 iterations, one more build and check) split it. Measured (stop 32) on the 14 flat
+# shipped tasks with an x goal, moved by 1 and 2 cm, re-planned from their plans in memory: 185 iterations in all
+# without, 182 with 0.5 (24 of 28 re-plans in <= 10 iterations, 22 without), 180 with 0.8 (23).
+REPLAN_SPLIT_MARGIN = 0.5
+
+
+def split_near_tolerance(tr: Transcription, y0: np.ndarray, margin: float = REPLAN_SPLIT_MARGIN
+                         ) -> tuple[Transcription, np.ndarray, int]:  # fmt: skip
+    """The re-plan's first mesh: ``tr`` with the intervals whose error at ``y0`` is above ``margin`` of the task's
+    tolerance split (:func:`pdircol.ocp.mesh.refine`), the start moved onto it, and how many were split (0: ``tr``
+    and ``y0`` unchanged, also when the split mesh would be over the size budget)."""
+    traj = Trajectory.from_solution(tr, y0)
+    ratio = interval_ratios(tr.task, traj, rollout_errors(traj)) / margin
+    n = int(np.sum(ratio > 1.0))
+    if n == 0:
+        return tr, y0, 0
+    mesh, y = refine(tr.mesh, tr.layout, y0, tr.state_rates(y0), ratio, tr.task.uniform_dt)
+    if mesh_too_large(mesh, tr.layout.nx, tr.layout.nu) is not None:
+        return tr, y0, 0
+    return tr.with_mesh(mesh), y, n
+
+
 def interval_ratios(task: Task, traj: Trajectory, errors: IntervalErrors) -> np.ndarray:
     """Per interval, the error over its tolerance (<= 1: accurate): the rollout errors and how deep a foot (on
     terrain; tolerance ``2 limits.penetration_tolerance``, 0.2 mm) or a guarded body part (``penetration_tolerance``,
@@ -68,7 +94,8 @@ def _round_record(i, tr, res, errors, ratio, split) -> dict:
 
 def _round_line(rec) -> str:
     e = rec["max_error"]
-    split = f", {rec['split']} intervals split" if rec["round"] else ""
+    split = (f", {rec['split']} intervals split" if rec["round"] else
+             f", {rec['split']} intervals of the warm start split first (near the tolerance)" if rec["split"] else "")
     return (f"pdircol: round {rec['round']}: {rec['knots']} knots{split}; {rec['status']}, {rec['iterations']} "
             f"iterations, {rec['solve_time_s']:.2f} s; worst interval {e['position_m'] * 1e3:.2f} mm / "
             f"{e['linear_velocity_m_s']:.3f} m/s / {e['joint_velocity_rad_s']:.2f} rad/s "
@@ -77,13 +104,14 @@ def _round_line(rec) -> str:
 
 def solve_accurately(task: Task, robot: Robot, tr: Transcription, y0, options: dict, first_options: dict,
                      progress: bool = True, build_start: float | None = None,
-                     multipliers: dict | None = None, deadline: float = math.inf):  # fmt: skip
+                     multipliers: dict | None = None, deadline: float = math.inf, presplit: int = 0):  # fmt: skip
     """Solve, measure every interval's error, refine and re-solve (warm) until accurate, out of rounds or past the
     ``deadline`` (a ``time.perf_counter()`` value: each solve gets IPOPT's ``max_wall_time`` up to it).
 
     Returns ``(transcription, result, errors, rounds)`` of the plan to keep: the last round, or the round before it
     when a refinement round did not converge (its record says so). ``result`` carries the totals of all rounds.
     ``errors`` is None when the first solve was interrupted (nothing measured: the best iterate is kept as it is).
+    ``presplit``: how many intervals :func:`split_near_tolerance` split before the first solve (its round record).
     """
     tol = task.accuracy
 
@@ -94,7 +122,7 @@ def solve_accurately(task: Task, robot: Robot, tr: Transcription, y0, options: d
     res = solve(tr, y0=y0, options=until_deadline(first_options), progress=progress, build_start=build_start,
                 multipliers=multipliers)  # fmt: skip
     rounds, spent = [], []  # spent: the SolveResult of every round, kept or not
-    split = 0
+    split = presplit
     while True:
         spent.append(res)
         if res.interrupted is not None:  # stop at once: no rollout of an iterate nobody asked for (Ctrl-C <= 1 s)

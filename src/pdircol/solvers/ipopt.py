@@ -292,13 +292,15 @@ class _Problem:
 
 
 def kkt_point_of_zero_cost(tr: Transcription, y: np.ndarray, tol: float, g: np.ndarray | None = None):
+    """``(y', g(y'))`` (:func:`feasible_point`) when the task has no cost: a KKT point with zero multipliers. None
+    otherwise. The test of the solve's feasible stop."""
+    return None if tr.cost_terms else feasible_point(tr, y, tol, g)
+
+
+def feasible_point(tr: Transcription, y: np.ndarray, tol: float, g: np.ndarray | None = None):
     """``(y', g(y'))`` with ``y'`` = ``y`` clipped onto the variable bounds (IPOPT relaxes them by
-    ``bound_relax_factor``) when the task has no cost and ``y'`` meets every constraint within ``tol``: a KKT point
-    with zero multipliers. None otherwise. ``g``: the constraint values at ``y`` if known (then evaluated again only
-    if the clipping moved ``y``). The one test of both the solve's feasible stop and the planner's zero multipliers
-    for a warm start (:func:`pdircol.planner.multipliers_of_a_solution`)."""
-    if tr.cost_terms:
-        return None
+    ``bound_relax_factor``) when ``y'`` meets every constraint within ``tol``; None otherwise. ``g``: the constraint
+    values at ``y`` if known (then evaluated again only if the clipping moved ``y``)."""
     st = tr.constraint_structure()
     if g is not None and st.violation(g) > tol:
         return None
