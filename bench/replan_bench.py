@@ -13,6 +13,7 @@ import argparse
 import dataclasses
 import json
 import platform
+import time
 from pathlib import Path
 
 import pdircol
@@ -43,7 +44,9 @@ def run(name: str) -> list[dict]:
                 row = {"task": name, "moved": what, "by_m": d}
                 for label, start in (("cold", None), ("from_memory", base),
                                      ("from_files", Path(tmp) / "plan" / "trajectory.npz")):  # fmt: skip
-                    row[label] = _record(pdircol.plan(t, warm_start=start, progress=False))
+                    t0 = time.perf_counter()
+                    p = pdircol.plan(t, warm_start=start, progress=False)
+                    row[label] = _record(p) | {"wall_s": time.perf_counter() - t0}  # the whole call
                 rows.append(row)
                 print(_line(row), flush=True)
     return rows
@@ -56,7 +59,8 @@ def _record(p) -> dict:
 
 def _cell(c: dict) -> str:
     ok = "" if c["status"] == "Solve_Succeeded" else f" {c['status']}"
-    return f"{c['iterations']} it, {c['solve_s']:.2f} s{ok}"
+    wall = f" ({c['wall_s']:.2f} s in all)" if "wall_s" in c else ""
+    return f"{c['iterations']} it, {c['solve_s']:.2f} s{wall}{ok}"
 
 
 def _line(r: dict) -> str:

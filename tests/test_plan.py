@@ -172,6 +172,22 @@ def test_a_replan_starts_from_its_file_as_from_memory(jump, tmp_path):
     assert memory.trajectory.q[-1, 0] >= 0.22 - 1e-6
 
 
+def test_a_replan_in_memory_takes_the_plans_robot_when_the_task_loads_the_same(jump):
+    """The same model, standing pose, torque limits and feet (or none named): the re-plan takes the previous plan's
+    :class:`Robot` instead of loading the model again; other torque limits or feet load their own."""
+    from pdircol.planner import same_robot
+
+    res, _ = jump
+    again = plan(res.task, warm_start=res, progress=False)
+    assert again.robot is res.robot and again.solve.iterations == 0
+    assert same_robot(res.task, dataclasses.replace(res.task, feet=[]))
+    assert not same_robot(res.task, dataclasses.replace(res.task, torque=100.0))
+    assert not same_robot(res.task, dataclasses.replace(res.task, feet=list(res.task.feet)[::-1]))
+    assert not same_robot(res.task, dataclasses.replace(res.task, robot="anymal"))
+    weaker = plan(dataclasses.replace(res.task, torque=119.0), warm_start=res, progress=False)
+    assert weaker.robot is not res.robot and np.all(weaker.robot.tau_limit == 119.0)
+
+
 def test_a_replan_first_splits_the_intervals_near_the_tolerance(jump):
     """A re-plan whose start does not solve its task first splits the intervals whose error at the start is above
     ``REPLAN_SPLIT_MARGIN`` of the tolerance (the plan moves and they would end past it); the same goal splits

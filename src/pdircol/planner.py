@@ -126,6 +126,14 @@ def task_robot(task: Task) -> Robot:
     return load_robot(task.robot, task.feet or None, standing=task.standing, torque_limit=task.torque)
 
 
+def same_robot(done: Task, task: Task) -> bool:
+    """Whether ``task`` loads the robot a plan of ``done`` was made with (the same model, standing pose and torque
+    limits, and the same feet or none named): a re-plan from that :class:`Plan` in memory then takes its robot
+    instead of loading the model again (50 ms of HyQ's 170 ms for a re-plan that needs no iteration)."""
+    return (task.robot == done.robot and task.standing == done.standing and task.torque == done.torque
+            and (not task.feet or list(task.feet) == list(done.feet)))  # fmt: skip
+
+
 def with_feet(task: Task, robot: Robot) -> Task:
     """``task`` with the robot's feet when the task left them out (the contact strings have four characters)."""
     if not task.feet:
@@ -278,7 +286,7 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
             raise TaskError("guess.trajectory", f"no plan at '{start}'; run 'pdircol plan' for it first")
         start = str(plan_file(start))
     t0 = time.perf_counter()
-    robot = task_robot(task)
+    robot = start.robot if isinstance(start, Plan) and same_robot(start.task, task) else task_robot(task)
     if progress:
         for line in robot.assumptions:
             print(f"pdircol: note: {line}", file=sys.stderr)
