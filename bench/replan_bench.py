@@ -3,7 +3,7 @@ by as much, solved cold, warm from the previous plan in memory (its mesh, soluti
 and warm from its trajectory.npz (the CLI's ``--warm-start``).
 
 python bench/replan_bench.py                        # jump_forward and trot, table on stdout
-python bench/replan_bench.py --json bench/replan_bench.json
+python bench/replan_bench.py --repeat 5 --json bench/replan_bench.json   # median times of 5
 python bench/replan_bench.py --same-goal --json bench/replan_same_goal.json   # every shipped task, its own goal
 """
 
@@ -13,6 +13,7 @@ import argparse
 import dataclasses
 import json
 import platform
+import statistics
 import time
 from pathlib import Path
 
@@ -31,7 +32,9 @@ def _moved(task, what: str, d: float):
                                                                                       task.goal["x"][1])})
 
 
-def run(name: str) -> list[dict]:
+def run(name: str, repeat: int = 1) -> list[dict]:
+    """Every cell ``repeat`` times in turn (cold, memory, file, cold, ...): the iterations of the first, the median
+    times."""
     import tempfile
 
     task = pdircol.load_task(ROOT / "tasks" / f"{name}.toml")
@@ -42,11 +45,15 @@ def run(name: str) -> list[dict]:
             for d in SHIFTS:
                 t = _moved(task, what, d)
                 row = {"task": name, "moved": what, "by_m": d}
-                for label, start in (("cold", None), ("from_memory", base),
-                                     ("from_files", Path(tmp) / "plan" / "trajectory.npz")):  # fmt: skip
-                    t0 = time.perf_counter()
-                    p = pdircol.plan(t, warm_start=start, progress=False)
-                    row[label] = _record(p) | {"wall_s": time.perf_counter() - t0}  # the whole call
+                starts = {"cold": None, "from_memory": base, "from_files": Path(tmp) / "plan" / "trajectory.npz"}
+                runs = {label: [] for label in starts}
+                for _ in range(repeat):
+                    for label, start in starts.items():
+                        t0 = time.perf_counter()
+                        p = pdircol.plan(t, warm_start=start, progress=False)
+                        runs[label].append(_record(p) | {"wall_s": time.perf_counter() - t0})  # the whole call
+                for label, recs in runs.items():
+                    row[label] = recs[0] | {k: statistics.median(r[k] for r in recs) for k in ("solve_s", "wall_s")}
                 rows.append(row)
                 print(_line(row), flush=True)
     return rows
@@ -88,6 +95,7 @@ def main():
                     "--same-goal every shipped task)")  # fmt: skip
     ap.add_argument("--same-goal", action="store_true", help="re-plan each task from its own plan, goal unchanged")
     ap.add_argument("--json", help="write the rows here")
+    ap.add_argument("--repeat", type=int, default=1, help="solve every cell this many times (median times)")
     args = ap.parse_args()
     if args.same_goal:
         names = args.tasks or sorted(p.stem for p in (ROOT / "tasks").glob("*.toml"))
@@ -97,7 +105,7 @@ def main():
     else:
         print("| task | moved | cold | warm from the plan in memory | warm from its trajectory.npz |")
         print("|---|---|---|---|---|")
-        rows = [r for name in (args.tasks or ["jump_forward", "trot"]) for r in run(name)]
+        rows = [r for name in (args.tasks or ["jump_forward", "trot"]) for r in run(name, args.repeat)]
     if args.json:
         meta = {"python": platform.python_version(), "machine": platform.machine()}
         Path(args.json).write_text(json.dumps({"meta": meta, "rows": rows}, indent=2) + "\n")

@@ -301,14 +301,15 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
             print(f"pdircol: note: {line}", file=sys.stderr)
     opts = solver_options(task, options)
     first = WARM_START_OPTIONS | opts if start is not None else opts
+    replan = mesh is not None and same_contacts(start, task)  # the previous plan of this contact sequence
     presplit, tol = 0, float(opts.get("constr_viol_tol", DEFAULT_OPTIONS["constr_viol_tol"]))
-    if mesh is not None and feasible_point(tr, y0, tol) is None:  # a re-plan (goal, start or limits moved)
+    if replan and feasible_point(tr, y0, tol) is None:  # the goal, the start or a limit moved
         tr, y0, presplit = split_near_tolerance(tr, y0)
     # a Plan of the same problem size on the same mesh: its IPOPT multipliers too (the re-plan case)
     m = tr.constraint_structure().m
     same = isinstance(start, Plan) and tr.mesh is start.mesh and start.solve.n_constraints == m
     mult = start.solve.multipliers if same else None
-    if mult is None and mesh is not None:
+    if mult is None and replan:
         mult = zero_cost_multipliers(tr)
     limit = max_time if max_time is not None else float(task.solver.get("max_time", DEFAULT_MAX_TIME_S))
     tr, res, errors, rounds = solve_accurately(task, robot, tr, y0, opts, first, progress, build_start=t0,
@@ -353,11 +354,24 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
     return result
 
 
+def same_contacts(start, task: Task) -> bool:
+    """Whether the warm start ``start`` (a :class:`Plan` or the path of its ``trajectory.npz``) is a plan of the
+    contact sequence of ``task``."""
+    if isinstance(start, Plan):
+        return list(start.task.contacts) == list(task.contacts)
+    knots = read_plan(start).knots
+    phase, contact = np.asarray(knots["phase"]).astype(int), np.asarray(knots["contact"]).astype(bool)
+    if int(phase.max()) + 1 != task.n_phases:
+        return False
+    return all(list(contact[np.argmax(phase == p)]) == [bool(c) for c in m] for p, m in enumerate(task.contacts))
+
+
 def zero_cost_multipliers(tr: Transcription) -> dict | None:
-    """Zero multipliers for a warm start on the previous plan's phases (from its file, or in memory on another mesh)
-    when the task has no cost; None with a cost. A zero-cost problem's multipliers are zero at each of its solutions
-    (:func:`pdircol.solvers.ipopt.kkt_point_of_zero_cost`), and such a start is a solution of this task or of one
-    near it (goal, start or limits moved): what a plan in memory carries after its feasible stop.
+    """Zero multipliers for a warm start from the previous plan of the task's contact sequence (from its file, or in
+    memory on another mesh) when the task has no cost; None with a cost. A zero-cost problem's multipliers are zero
+    at each of its solutions (:func:`pdircol.solvers.ipopt.kkt_point_of_zero_cost`), and such a start is a solution
+    of this task or of one near it (goal, start or limits moved): what a plan in memory carries after its feasible
+    stop.
 
     Measured: IPOPT's own multipliers at a plan of a zero-cost task are of the order of its last barrier (largest
     1.4e-6 on jump_forward); started without any, at ``mu / slack``, the bound multipliers left anymal_jump re-solved
