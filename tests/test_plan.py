@@ -217,6 +217,9 @@ def test_a_replan_first_splits_the_intervals_near_the_tolerance(jump):
     near = int(np.sum(ratio > REPLAN_SPLIT_MARGIN))
     assert near >= 1 and n == near and tr.layout.n_intervals == res.transcription.layout.n_intervals + near
     assert len(y) == tr.n
+    # from the plan's own rollout errors (what a re-plan from memory passes): the same split, without a rollout
+    tr_own, y_own, n_own = split_near_tolerance(res.transcription, res.solve.y, errors=res.errors)
+    assert n_own == n and tr_own.mesh.knots == tr.mesh.knots and np.array_equal(y_own, y)
     # the old knots are kept: every knot of the plan is a knot of the split start
     S_old, S_new = res.transcription.split(res.solve.y)[0], tr.split(y)[0]
     assert all(np.min(np.abs(S_new - s).max(axis=1)) == 0.0 for s in S_old)

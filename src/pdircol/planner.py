@@ -304,7 +304,9 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
     replan = mesh is not None and same_contacts(start, task)  # the previous plan of this contact sequence
     presplit, tol = 0, float(opts.get("constr_viol_tol", DEFAULT_OPTIONS["constr_viol_tol"]))
     if replan and feasible_point(tr, y0, tol) is None:  # the goal, the start or a limit moved
-        tr, y0, presplit = split_near_tolerance(tr, y0)
+        own = (isinstance(start, Plan) and tr.mesh is start.mesh and robot is start.robot
+               and np.array_equal(y0, start.solve.y))  # its knots unmoved: the rollout errors are the plan's own
+        tr, y0, presplit = split_near_tolerance(tr, y0, errors=start.errors if own else None)
     # a Plan of the same problem size on the same mesh: its IPOPT multipliers too (the re-plan case)
     m = tr.constraint_structure().m
     same = isinstance(start, Plan) and tr.mesh is start.mesh and start.solve.n_constraints == m

@@ -51,13 +51,14 @@ REFINE_START_OPTIONS = {"mu_init": 1e-4, "bound_push": 1e-4, "bound_frac": 1e-4,
 REPLAN_SPLIT_MARGIN = 0.5
 
 
-def split_near_tolerance(tr: Transcription, y0: np.ndarray, margin: float = REPLAN_SPLIT_MARGIN
-                         ) -> tuple[Transcription, np.ndarray, int]:  # fmt: skip
+def split_near_tolerance(tr: Transcription, y0: np.ndarray, margin: float = REPLAN_SPLIT_MARGIN,
+                         errors: IntervalErrors | None = None) -> tuple[Transcription, np.ndarray, int]:  # fmt: skip
     """The re-plan's first mesh: ``tr`` with the intervals whose error at ``y0`` is above ``margin`` of the task's
     tolerance split (:func:`pdircol.ocp.mesh.refine`), the start moved onto it, and how many were split (0: ``tr``
-    and ``y0`` unchanged, also when the split mesh would be over the size budget)."""
+    and ``y0`` unchanged, also when the split mesh would be over the size budget). ``errors``: the rollout errors
+    at ``y0`` if known (a plan's own, when ``y0`` is its solution on its mesh; else they are measured)."""
     traj = Trajectory.from_solution(tr, y0)
-    ratio = interval_ratios(tr.task, traj, rollout_errors(traj)) / margin
+    ratio = interval_ratios(tr.task, traj, rollout_errors(traj) if errors is None else errors) / margin
     n = int(np.sum(ratio > 1.0))
     if n == 0:
         return tr, y0, 0
