@@ -159,15 +159,15 @@ def test_zero_multipliers_for_a_warm_start_of_a_zero_cost_task(jump):
 def test_a_warm_start_is_a_replan_only_from_a_plan_of_the_same_contacts(jump):
     """Zero multipliers and the first split are for the previous plan of the task's contact sequence (from memory
     or from its file); a plan of other contacts with as many phases is only a guess."""
-    from pdircol.planner import same_contacts
+    from pdircol.planner import start_from
 
     res, out = jump
     f = out / "trajectory.npz"
-    assert same_contacts(res, res.task) and same_contacts(f, res.task)
+    assert start_from(res.task, res.robot, res)[2] and start_from(res.task, res.robot, f)[2]
     other = dataclasses.replace(res.task, contacts=[(True,) * 4, (False,) * 4, (True, True, False, True)])
-    assert not same_contacts(res, other) and not same_contacts(f, other)
-    longer = dataclasses.replace(res.task, contacts=list(res.task.contacts) + [(True,) * 4])
-    assert not same_contacts(f, longer)
+    assert not start_from(other, res.robot, res)[2] and not start_from(other, res.robot, f)[2]
+    longer = dataclasses.replace(res.task, contacts=list(res.task.contacts) + [(True,) * 4], knots=None)
+    assert not start_from(longer, res.robot, f)[2]
 
 
 def test_a_replan_starts_from_its_file_as_from_memory(jump, tmp_path):

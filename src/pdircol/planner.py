@@ -156,8 +156,10 @@ def solver_options(task: Task, overrides: dict | None = None) -> dict:
     return opts
 
 
-def start_from(task: Task, robot: Robot, start) -> tuple[Mesh | None, np.ndarray]:
+def start_from(task: Task, robot: Robot, start) -> tuple[Mesh | None, np.ndarray, bool]:
     """Initial guess from a previous plan of the same robot: a :class:`Plan` (in memory) or its ``trajectory.npz``.
+    Returns ``(mesh, y, replan)``; ``replan``: the start is a plan of the task's contact sequence on its own mesh
+    (a re-plan: zero multipliers, the first split of :func:`pdircol.refinement.split_near_tolerance`).
 
     A :class:`Plan` of the same contact sequence gives its own mesh and solution vector exactly.
 
@@ -170,7 +172,8 @@ def start_from(task: Task, robot: Robot, start) -> tuple[Mesh | None, np.ndarray
         if start.robot.nq == robot.nq and list(start.task.contacts) == list(task.contacts):
             y = start.solve.y.copy()
             _follow_start(y[: sum(start.mesh.knots) * (2 * robot.nv + robot.nu)], task, robot, start.task.terrain)
-            return start.mesh, y
+            return start.mesh, y, True
+        # another contact sequence: a guess
         z = {"t": start.trajectory.t, "q": start.trajectory.q, "v": start.trajectory.v, "tau": start.trajectory.tau,
              "phase": start.trajectory.phase}  # fmt: skip
         path, files, terrain = "the given plan", (), start.task.terrain
@@ -206,7 +209,10 @@ def start_from(task: Task, robot: Robot, start) -> tuple[Mesh | None, np.ndarray
         S = y[: len(t_old) * (2 * robot.nv + robot.nu)].reshape(len(t_old), -1)
         S[:, 5] = np.unwrap(S[:, 5])
         _follow_start(S.ravel(), task, robot, terrain)
-        return mesh, y
+        replan = "contact" in z and all(  # a file's knots carry their contact masks
+            list(np.asarray(z["contact"][np.argmax(ph_old == p)], dtype=bool)) == list(m)
+            for p, m in enumerate(task.contacts))  # fmt: skip
+        return mesh, y, replan
     tr = Transcription(task, robot)
     y = tr.initial_guess()
     S, V, U, DT = tr.split(y.copy())
@@ -223,7 +229,7 @@ def start_from(task: Task, robot: Robot, start) -> tuple[Mesh | None, np.ndarray
             U[k] = (1 - w) * tau_old[a] + w * tau_old[b]
         DT[tr.layout.phase_intervals[p]] = max(t1 - t0, 1e-3) / max(len(ks) - 1, 1)
     y = np.concatenate([np.concatenate([S, V, U], axis=1).ravel(), DT])
-    return None, np.clip(y, tr.lb, tr.ub)
+    return None, np.clip(y, tr.lb, tr.ub), False
 
 
 def make_report(task: Task, res: SolveResult, traj: Trajectory, checks: dict, extra: dict | None = None) -> dict:
@@ -291,7 +297,7 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
         for line in robot.assumptions:
             print(f"pdircol: note: {line}", file=sys.stderr)
     task = resolve(with_feet(task, robot), robot)
-    mesh, y0 = start_from(task, robot, start) if start is not None else (None, None)
+    mesh, y0, replan = start_from(task, robot, start) if start is not None else (None, None, False)
     tr = Transcription(task, robot, mesh, constraints, costs)
     if y0 is not None and task.terrain.elevation is not None:
         tr = tr.with_task(footholds=_warm_footholds(tr, start, y0))
@@ -301,7 +307,6 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
             print(f"pdircol: note: {line}", file=sys.stderr)
     opts = solver_options(task, options)
     first = WARM_START_OPTIONS | opts if start is not None else opts
-    replan = mesh is not None and same_contacts(start, task)  # the previous plan of this contact sequence
     presplit, tol = 0, float(opts.get("constr_viol_tol", DEFAULT_OPTIONS["constr_viol_tol"]))
     if replan and feasible_point(tr, y0, tol) is None:  # the goal, the start or a limit moved
         own = (isinstance(start, Plan) and tr.mesh is start.mesh and robot is start.robot
@@ -354,18 +359,6 @@ def plan(task: Task, out: str | Path | None = None, warm_start: Plan | str | Pat
                 target = Path(out)
             result.saved_to = result.save(target)
     return result
-
-
-def same_contacts(start, task: Task) -> bool:
-    """Whether the warm start ``start`` (a :class:`Plan` or the path of its ``trajectory.npz``) is a plan of the
-    contact sequence of ``task``."""
-    if isinstance(start, Plan):
-        return list(start.task.contacts) == list(task.contacts)
-    knots = read_plan(start).knots
-    phase, contact = np.asarray(knots["phase"]).astype(int), np.asarray(knots["contact"]).astype(bool)
-    if int(phase.max()) + 1 != task.n_phases:
-        return False
-    return all(list(contact[np.argmax(phase == p)]) == [bool(c) for c in m] for p, m in enumerate(task.contacts))
 
 
 def zero_cost_multipliers(tr: Transcription) -> dict | None:
